@@ -1,0 +1,1 @@
+"""cnr: collaborative human-robot target search (command line, replay, benchmarks)."""

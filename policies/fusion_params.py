@@ -1,0 +1,60 @@
+"""Parameters of the belief fusion, with the physical reasoning behind each default.
+
+Defaults come from the testbed's description (Turtlebot cop with a forward camera, a robber
+moving about 0.2-0.4 m per policy step, a human watching security cameras who is sometimes
+wrong), not from fitting the replay logs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+
+@dataclass(frozen=True, slots=True)
+class FusionParams:
+    """Everything the fusion step needs besides the map; all lengths in metres."""
+
+    # Robber random walk per policy step, per axis [m^2]. A step of ~0.3 m has per-axis
+    # variance ~0.045 m^2; the robber walks with purpose (displacements grow faster than a
+    # random walk's), so twice that keeps the belief honest over several steps.
+    robber_process_var_m2: float = 0.1
+    # Steepness of room models [1/m]: walls are sharp, people's judgement at a doorway is not.
+    room_steepness_per_m: float = 4.0
+    # Steepness of object-side and cop-relative regions [1/m]: these are vague by nature.
+    relation_steepness_per_m: float = 2.5
+    # How far in front of / behind / beside an object a person still means "in front of" [m].
+    relation_depth_m: float = 2.0
+    # Cop-relative statements ("behind the cop") reach further: the cop is seen from far.
+    cop_relation_depth_m: float = 3.0
+    # Cop footprint treated as a box of this side [m] (Turtlebot ~0.35 m).
+    cop_size_m: float = 0.4
+    # Probability that a person's statement or answer is wrong (the paper saw mistakes).
+    human_error: float = 0.1
+    # Viewcone: range [m], half field of view [rad] (Kinect-class camera ~57 deg), the chance
+    # of detecting a robber that is inside it, and its edge steepness [1/m].
+    viewcone_range_m: float = 1.5
+    viewcone_half_fov_rad: float = math.radians(30.0)
+    detect_prob: float = 0.7
+    viewcone_steepness_per_m: float = 4.0
+    # The robber never leaves the map: a near-certain "inside the bounds" observation [1/m].
+    bounds_steepness_per_m: float = 5.0
+    # Mixture size after each step, and the initial number of mixands tiling the rooms.
+    max_mixands: int = 20
+    initial_mixands: int = 18
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"FusionParams.{f.name} must be a finite number, got {value!r}")
+            if value <= 0 and f.name not in ("human_error",):
+                raise ValueError(f"FusionParams.{f.name} must be positive, got {value!r}")
+        if not 0.0 <= self.human_error < 0.5:
+            raise ValueError(f"FusionParams.human_error must be in [0, 0.5), got {self.human_error}")
+        if not 0.0 < self.detect_prob <= 1.0:
+            raise ValueError(f"FusionParams.detect_prob must be in (0, 1], got {self.detect_prob}")
+        if self.viewcone_half_fov_rad >= math.pi / 2:
+            raise ValueError("FusionParams.viewcone_half_fov_rad must be below pi/2")
+        if self.initial_mixands > self.max_mixands:
+            raise ValueError("FusionParams.initial_mixands must not exceed max_mixands")

@@ -1,0 +1,205 @@
+"""Gaussian mixtures with log-space weights, component axis first.
+
+A mixture is ``sum_k w_k N(x; mu_k, Sigma_k)`` stored as ``log_w (K,)``, ``means (K, d)`` and
+``covs (K, d, d)``. Weights need not sum to one (alpha functions of a POMDP are unnormalised
+mixtures); functions that need a density say so and normalise.
+
+Equations follow ALGORITHMS.md ("Gaussian mixtures") and Runnalls (2007) for moments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import logsumexp
+
+FloatArray = NDArray[np.float64]
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True, slots=True)
+class GaussianMixture:
+    """An immutable Gaussian mixture; ``log_w`` may be unnormalised."""
+
+    log_w: FloatArray
+    means: FloatArray
+    covs: FloatArray
+
+    def __post_init__(self) -> None:
+        log_w = np.asarray(self.log_w, dtype=float)
+        means = np.asarray(self.means, dtype=float)
+        covs = np.asarray(self.covs, dtype=float)
+        if log_w.ndim != 1 or means.ndim != 2 or covs.ndim != 3:
+            raise ValueError(
+                f"mixture shapes must be (K,), (K,d), (K,d,d); got "
+                f"{log_w.shape}, {means.shape}, {covs.shape}"
+            )
+        k, d = means.shape
+        if log_w.shape[0] != k or covs.shape != (k, d, d):
+            raise ValueError(
+                f"inconsistent mixture shapes {log_w.shape}, {means.shape}, {covs.shape}"
+            )
+        for arr in (log_w, means, covs):
+            arr.setflags(write=False)
+        object.__setattr__(self, "log_w", log_w)
+        object.__setattr__(self, "means", means)
+        object.__setattr__(self, "covs", covs)
+
+    @property
+    def size(self) -> int:
+        """Number of mixands K."""
+        return int(self.log_w.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """State dimension d."""
+        return int(self.means.shape[1])
+
+    @property
+    def weights(self) -> FloatArray:
+        """Linear weights ``exp(log_w)`` (unnormalised)."""
+        return np.exp(self.log_w)
+
+    @property
+    def log_total(self) -> float:
+        """``log sum_k w_k``: the mixture's integral."""
+        return float(logsumexp(self.log_w))
+
+    def normalized(self) -> GaussianMixture:
+        """The same mixture with weights summing to one."""
+        return GaussianMixture(self.log_w - self.log_total, self.means, self.covs)
+
+
+def from_weights(weights: ArrayLike, means: ArrayLike, covs: ArrayLike) -> GaussianMixture:
+    """Build a mixture from linear (non-negative) weights."""
+    w = np.asarray(weights, dtype=float)
+    if np.any(w < 0):
+        raise ValueError("from_weights needs non-negative weights; use log_w for signed mixtures")
+    with np.errstate(divide="ignore"):
+        return GaussianMixture(np.log(w), np.asarray(means, float), np.asarray(covs, float))
+
+
+def gaussian(mean: ArrayLike, cov: ArrayLike) -> GaussianMixture:
+    """A single normalised Gaussian as a one-mixand mixture."""
+    mu = np.atleast_1d(np.asarray(mean, dtype=float))
+    sigma = np.asarray(cov, dtype=float).reshape(mu.size, mu.size)
+    return GaussianMixture(np.zeros(1), mu[None, :], sigma[None, :, :])
+
+
+def concatenate(parts: list[GaussianMixture]) -> GaussianMixture:
+    """Union of the mixands of several mixtures (weights kept as they are)."""
+    return GaussianMixture(
+        np.concatenate([p.log_w for p in parts]),
+        np.concatenate([p.means for p in parts]),
+        np.concatenate([p.covs for p in parts]),
+    )
+
+
+def gaussian_logpdf(x: FloatArray, means: FloatArray, covs: FloatArray) -> FloatArray:
+    """``log N(x_n; mu_k, Sigma_k)`` for points ``x (N,d)``: returns ``(N, K)``."""
+    chol = np.linalg.cholesky(covs)  # (K,d,d)
+    d = means.shape[1]
+    diff = x[:, None, :] - means[None, :, :]  # (N,K,d)
+    # Solve L z = diff for every (n,k): move K first for batched solve.
+    z = np.linalg.solve(chol[None, :, :, :], diff[..., None])[..., 0]
+    maha = np.einsum("nkd,nkd->nk", z, z)
+    log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+    return np.asarray(-0.5 * (maha + log_det[None, :] + d * _LOG_2PI))
+
+
+def log_density(gm: GaussianMixture, x: ArrayLike) -> FloatArray:
+    """``log p(x) = logsumexp_k (log w_k + log N(x; mu_k, Sigma_k))`` at points ``x (N,d)``."""
+    pts = np.atleast_2d(np.asarray(x, dtype=float))
+    return np.asarray(logsumexp(gm.log_w[None, :] + gaussian_logpdf(pts, gm.means, gm.covs), axis=1))
+
+
+def density(gm: GaussianMixture, x: ArrayLike) -> FloatArray:
+    """Mixture density (unnormalised if the weights are) at points ``x (N,d)``."""
+    return np.exp(log_density(gm, x))
+
+
+def moments(gm: GaussianMixture) -> tuple[FloatArray, FloatArray]:
+    """Mean and covariance of the normalised mixture.
+
+    ``mu = sum w_k mu_k``, ``P = sum w_k (Sigma_k + (mu_k - mu)(mu_k - mu)^T)`` (law of total
+    covariance).
+    """
+    w = np.exp(gm.log_w - gm.log_total)
+    mu = w @ gm.means
+    diff = gm.means - mu
+    cov = np.einsum("k,kij->ij", w, gm.covs) + np.einsum("k,ki,kj->ij", w, diff, diff)
+    return mu, cov
+
+
+def marginal(gm: GaussianMixture, dims: ArrayLike) -> GaussianMixture:
+    """Marginal over the state components ``dims``: select rows/columns of each mixand."""
+    idx = np.asarray(dims, dtype=int)
+    return GaussianMixture(gm.log_w, gm.means[:, idx], gm.covs[:, idx[:, None], idx[None, :]])
+
+
+def _pairwise_log_overlap(
+    means_a: FloatArray, covs_a: FloatArray, means_b: FloatArray, covs_b: FloatArray
+) -> FloatArray:
+    """``log N(mu_a; mu_b, Sigma_a + Sigma_b)`` for every pair: returns ``(Ka, Kb)``.
+
+    This is ``log integral N(x; mu_a, Sigma_a) N(x; mu_b, Sigma_b) dx`` (Gaussian product rule).
+    """
+    s = covs_a[:, None, :, :] + covs_b[None, :, :, :]
+    diff = means_a[:, None, :] - means_b[None, :, :]
+    chol = np.linalg.cholesky(s)
+    z = np.linalg.solve(chol, diff[..., None])[..., 0]
+    d = means_a.shape[1]
+    log_det = 2.0 * np.log(np.diagonal(chol, axis1=2, axis2=3)).sum(axis=2)
+    return np.asarray(-0.5 * (np.einsum("abd,abd->ab", z, z) + log_det + d * _LOG_2PI))
+
+
+def inner_product(f: GaussianMixture, g: GaussianMixture) -> float:
+    """``<f, g> = integral f g dx = sum_k sum_l w_k v_l N(mu_k; mu_l, Sigma_k + Sigma_l)``.
+
+    Signed weights are not supported here (log weights are magnitudes); see ALGORITHMS.md.
+    """
+    return float(np.exp(log_inner_product(f, g)))
+
+
+def log_inner_product(f: GaussianMixture, g: GaussianMixture) -> float:
+    """``log <f, g>`` computed stably in log space."""
+    lo = _pairwise_log_overlap(f.means, f.covs, g.means, g.covs)
+    return float(logsumexp(f.log_w[:, None] + g.log_w[None, :] + lo))
+
+
+def integral_squared_difference(f: GaussianMixture, g: GaussianMixture) -> float:
+    """``ISD(f, g) = <f,f> - 2<f,g> + <g,g>`` (Williams & Maybeck 2003), exact in closed form."""
+    return max(0.0, inner_product(f, f) - 2.0 * inner_product(f, g) + inner_product(g, g))
+
+
+def predict(
+    gm: GaussianMixture,
+    transition: ArrayLike,
+    offset: ArrayLike,
+    process_cov: ArrayLike,
+) -> GaussianMixture:
+    """Push a mixture through ``s' = A s + delta + w``, ``w ~ N(0, Q)``.
+
+    Each mixand maps to ``N(A mu + delta, A Sigma A^T + Q)`` (Chapman-Kolmogorov for linear
+    Gaussian dynamics; ALGORITHMS.md, "Prediction").
+    """
+    a = np.asarray(transition, dtype=float)
+    delta = np.asarray(offset, dtype=float)
+    q = np.asarray(process_cov, dtype=float)
+    means = gm.means @ a.T + delta
+    covs = np.einsum("ij,kjl,ml->kim", a, gm.covs, a) + q
+    return GaussianMixture(gm.log_w, means, covs)
+
+
+def sample(gm: GaussianMixture, n: int, rng: np.random.Generator) -> FloatArray:
+    """Draw ``n`` points from the normalised mixture."""
+    w = np.exp(gm.log_w - gm.log_total)
+    counts = rng.multinomial(n, w / w.sum())
+    out = [
+        rng.multivariate_normal(gm.means[k], gm.covs[k], size=c) for k, c in enumerate(counts) if c
+    ]
+    pts = np.concatenate(out) if out else np.empty((0, gm.dim))
+    return np.asarray(rng.permutation(pts))

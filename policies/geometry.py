@@ -1,0 +1,97 @@
+"""Small planar geometry for building likelihood regions: convex polygons as vertex arrays.
+
+Polygons are ``(V, 2)`` arrays of counter-clockwise vertices in metres, map frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from policies.gaussian_mixture import FloatArray
+
+_EPS = 1e-12
+
+
+def rotation(angle_rad: float) -> FloatArray:
+    """2-D rotation matrix ``R(theta)``, counter-clockwise."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def box_polygon(min_x: float, min_y: float, max_x: float, max_y: float) -> FloatArray:
+    """Axis-aligned box as a counter-clockwise polygon."""
+    return np.array([[min_x, min_y], [max_x, min_y], [max_x, max_y], [min_x, max_y]], float)
+
+
+def polygon_halfplanes(vertices_xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Unit outward normals and offsets of a convex counter-clockwise polygon's edges.
+
+    Edge ``i`` runs from vertex ``i`` to ``i+1``; its outward normal is the edge direction
+    rotated by -90 degrees; the offset ``o_i = -n_i . v_i`` puts the edge on ``n_i.x + o_i = 0``.
+    """
+    v = np.asarray(vertices_xy, dtype=float)
+    edges = np.roll(v, -1, axis=0) - v
+    normals = np.column_stack([edges[:, 1], -edges[:, 0]])
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    offsets = -np.einsum("ij,ij->i", normals, v)
+    return normals, offsets
+
+
+def clip_halfplane(poly: FloatArray, normal: ArrayLike, offset: float) -> FloatArray:
+    """Keep the part of convex ``poly`` where ``normal . x + offset <= 0`` (Sutherland-Hodgman).
+
+    Returns a possibly empty ``(V', 2)`` array, still counter-clockwise.
+    """
+    n = np.asarray(normal, dtype=float)
+    if len(poly) == 0:
+        return poly
+    side = poly @ n + offset
+    out: list[FloatArray] = []
+    count = len(poly)
+    for i in range(count):
+        p, q = poly[i], poly[(i + 1) % count]
+        sp, sq = side[i], side[(i + 1) % count]
+        if sp <= 0:
+            out.append(p)
+        if (sp < 0 < sq) or (sq < 0 < sp):
+            t = sp / (sp - sq)
+            out.append(p + t * (q - p))
+    if len(out) < 3:
+        return np.empty((0, 2))
+    return _dedupe(np.array(out))
+
+
+def clip_convex(poly: FloatArray, clip: FloatArray) -> FloatArray:
+    """Intersection of two convex counter-clockwise polygons."""
+    normals, offsets = polygon_halfplanes(clip)
+    out = poly
+    for n, o in zip(normals, offsets, strict=True):
+        out = clip_halfplane(out, n, float(o))
+        if len(out) == 0:
+            break
+    return out
+
+
+def polygon_area(poly: FloatArray) -> float:
+    """Signed area by the shoelace formula (positive when counter-clockwise)."""
+    if len(poly) < 3:
+        return 0.0
+    x, y = poly[:, 0], poly[:, 1]
+    return float(0.5 * (x @ np.roll(y, -1) - y @ np.roll(x, -1)))
+
+
+def points_in_convex(poly: FloatArray, pts: ArrayLike) -> np.ndarray:
+    """Boolean mask of points inside (or on) a convex counter-clockwise polygon."""
+    p = np.atleast_2d(np.asarray(pts, dtype=float))
+    normals, offsets = polygon_halfplanes(poly)
+    return np.all(p @ normals.T + offsets <= 1e-9, axis=1)
+
+
+def _dedupe(poly: FloatArray) -> FloatArray:
+    """Drop consecutive duplicate vertices (clipping through a vertex creates them)."""
+    keep = np.linalg.norm(poly - np.roll(poly, -1, axis=0), axis=1) > 1e-9
+    out = poly[keep]
+    if len(out) < 3 or abs(polygon_area(out)) < _EPS:
+        return np.empty((0, 2))
+    return out

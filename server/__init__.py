@@ -1,0 +1,1 @@
+"""The cnr service: FastAPI app, Zenoh bridge, SQLite event log (see the issues)."""
