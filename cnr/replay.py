@@ -11,7 +11,7 @@ import numpy as np
 
 from cnr.replay_log import ReplayLog
 from policies.codebook import Codebook, CodebookError, Statement, parse_statement
-from policies.fusion import StepInput, bounds_likelihood, fusion_step, initial_belief
+from policies.fusion import StepInput, fusion_step, initial_belief
 from policies.fusion_params import FusionParams
 from policies.gaussian_mixture import GaussianMixture, moments
 from policies.map_model import Map
@@ -99,13 +99,12 @@ def replay(log: ReplayLog, world: Map, params: FusionParams | None = None) -> Re
     """
     params = params or FusionParams()
     codebook = Codebook(world, params)
-    bounds = bounds_likelihood(world, params)
     belief = initial_belief(world, params.initial_mixands)
     result = ReplayResult(log)
     inputs, result.skipped = step_inputs(log, world)
     for step, step_in in zip(log.steps, inputs, strict=True):
         t0 = time.perf_counter()
-        out = fusion_step(belief, step_in, codebook, bounds)
+        out = fusion_step(belief, step_in, codebook)
         step_ms = (time.perf_counter() - t0) * 1e3
         belief = out.belief
         result.skipped.extend(f"step {step.index}: {s}" for s in out.skipped)
@@ -119,7 +118,8 @@ def replay(log: ReplayLog, world: Map, params: FusionParams | None = None) -> Re
         if truth is not None and step.authors_belief is not None:
             result.ours.append(score(belief, truth[:2]))
             result.authors.append(score(step.authors_belief, truth[:2]))
-        result.room_tv.append(total_variation(hard_assignment(belief, world), exact_mass(belief, world)))
+        hard, exact = hard_assignment(belief, world), exact_mass(belief, world)
+        result.room_tv.append(total_variation(hard, exact))
         result.records.append(
             StepRecord(
                 index=step.index,

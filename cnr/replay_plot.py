@@ -8,10 +8,10 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no display on servers and CI
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from cnr.replay import ReplayResult  # noqa: E402
+from cnr.replay import ReplayResult
 
 
 def plot_replay(result: ReplayResult, out: Path) -> Path:

@@ -68,7 +68,8 @@ _PUSH = re.compile(
     re.IGNORECASE,
 )
 _PULL = re.compile(
-    rf"^\s*Is (?P<target>.+?) (?P<rel>{_RELATIONS}) (?:the )?(?P<ref>.+?)\s*\?\s*(?P<ans>True|False|yes|no)\s*$",
+    rf"^\s*Is (?P<target>.+?) (?P<rel>{_RELATIONS}) (?:the )?(?P<ref>.+?)\s*\?"
+    r"\s*(?P<ans>True|False|yes|no)\s*$",
     re.IGNORECASE,
 )
 

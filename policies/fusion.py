@@ -8,6 +8,7 @@ padding the softmax weights with zeros for the cop's components of the 4-D state
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -16,12 +17,12 @@ from numpy.typing import ArrayLike
 
 from policies.codebook import Codebook, Statement
 from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture, predict
-from policies.geometry import box_polygon
+from policies.gaussian_mixture import GaussianMixture
 from policies.map_model import Map
 from policies.observation_models import Likelihood, clipped, label_likelihood, viewcone_polygon
+from policies.observation_update import update
 from policies.reduction import reduce_mixture
-from policies.vb_fusion import fuse_mixture_likelihood
+from policies.room_dynamics import predict_in_rooms
 
 
 def initial_belief(world: Map, n_mixands: int) -> GaussianMixture:
@@ -35,7 +36,7 @@ def initial_belief(world: Map, n_mixands: int) -> GaussianMixture:
         min_x, min_y, max_x, max_y = room.bounds
         along_x = (max_x - min_x) >= (max_y - min_y)
         edges = np.linspace(min_x if along_x else min_y, max_x if along_x else max_y, n + 1)
-        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        for lo, hi in itertools.pairwise(edges):
             if along_x:
                 box = (lo, min_y, hi, max_y)
             else:
@@ -48,10 +49,12 @@ def initial_belief(world: Map, n_mixands: int) -> GaussianMixture:
     return gm.normalized()
 
 
-def predict_robber(belief: GaussianMixture, params: FusionParams) -> GaussianMixture:
-    """Random walk ``x' = x + w``, ``w ~ N(0, q I)`` (ALGORITHMS.md, "Target dynamics")."""
-    q = params.robber_process_var_m2 * np.eye(2)
-    return predict(belief, np.eye(2), np.zeros(2), q)
+def predict_robber(belief: GaussianMixture, world: Map, params: FusionParams) -> GaussianMixture:
+    """Random walk ``x' = x + w``, ``w ~ N(0, q I)`` (ALGORITHMS.md, "Target dynamics"), held
+    by the walls and passed through the doors (policies.room_dynamics)."""
+    return predict_in_rooms(
+        belief, world, params.robber_process_var_m2, interior_walls=params.interior_walls
+    )
 
 
 def viewcone_likelihood(
@@ -76,19 +79,12 @@ def viewcone_likelihood(
     return label_likelihood(cone, params.viewcone_steepness_per_m, detected, floor, text)
 
 
-def bounds_likelihood(world: Map, params: FusionParams) -> Likelihood:
-    """The robber is inside the map: keeps the random walk from leaking through outer walls."""
-    return label_likelihood(
-        box_polygon(*world.bounds), params.bounds_steepness_per_m, True, 0.0, "inside the map"
-    )
-
-
 def fuse(belief: GaussianMixture, likelihood: Likelihood) -> tuple[GaussianMixture, float]:
     """Bayes' rule ``p(x|o) = P(o|x) p(x) / P(o)`` by VB with corrected weights.
 
     Returns the normalised posterior and ``log P(o)`` under the prior.
     """
-    post = fuse_mixture_likelihood(belief, likelihood.model, likelihood.classes, likelihood.floor)
+    post = update(belief, likelihood)
     log_evidence = post.log_total - belief.log_total
     return post.normalized(), log_evidence
 
@@ -110,13 +106,11 @@ class StepResult:
     skipped: tuple[str, ...]  # statements that could not be fused, with the reason
 
 
-def step_likelihoods(
-    step: StepInput, codebook: Codebook, bounds: Likelihood | None = None
-) -> tuple[list[Likelihood], list[str]]:
-    """The likelihoods one step applies, in order (map bounds, viewcone, statements), and the
-    statements that could not be bound, with the reason. Shared with the grid filter."""
+def step_likelihoods(step: StepInput, codebook: Codebook) -> tuple[list[Likelihood], list[str]]:
+    """The likelihoods one step applies, in order (viewcone, statements), and the statements
+    that could not be bound, with the reason. Shared with the grid filter."""
     params, world = codebook.params, codebook.world
-    likelihoods: list[Likelihood] = [bounds or bounds_likelihood(world, params)]
+    likelihoods: list[Likelihood] = []
     skipped: list[str] = []
     if step.cop_pose is not None and step.detected is not None:
         cone = viewcone_likelihood(world, params, step.cop_pose, step.detected)
@@ -130,13 +124,11 @@ def step_likelihoods(
     return likelihoods, skipped
 
 
-def fusion_step(
-    belief: GaussianMixture, step: StepInput, codebook: Codebook, bounds: Likelihood | None = None
-) -> StepResult:
-    """Predict, apply the map bounds, the viewcone and each statement, then reduce."""
+def fusion_step(belief: GaussianMixture, step: StepInput, codebook: Codebook) -> StepResult:
+    """Predict, keep the belief inside the map, apply the viewcone and each statement, reduce."""
     params = codebook.params
-    gm = predict_robber(belief, params)
-    likelihoods, skipped = step_likelihoods(step, codebook, bounds)
+    gm = predict_robber(belief, codebook.world, params).normalized()
+    likelihoods, skipped = step_likelihoods(step, codebook)
     total = 0.0
     for lik in likelihoods:
         gm, log_ev = fuse(gm, lik)

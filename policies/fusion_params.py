@@ -37,21 +37,26 @@ class FusionParams:
     viewcone_half_fov_rad: float = math.radians(30.0)
     detect_prob: float = 0.7
     viewcone_steepness_per_m: float = 4.0
-    # The robber never leaves the map: a near-certain "inside the bounds" observation [1/m].
-    bounds_steepness_per_m: float = 5.0
     # Mixture size after each step, and the initial number of mixands tiling the rooms.
     max_mixands: int = 20
     initial_mixands: int = 18
+    # Interior walls hold the robber and doors let it through (policies.room_dynamics). False:
+    # a free walk reflected only at the map's edge, the fine grid filter's model (benchmarks).
+    interior_walls: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if isinstance(value, bool):
+                continue
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"FusionParams.{f.name} must be a finite number, got {value!r}")
             if value <= 0 and f.name not in ("human_error",):
                 raise ValueError(f"FusionParams.{f.name} must be positive, got {value!r}")
         if not 0.0 <= self.human_error < 0.5:
-            raise ValueError(f"FusionParams.human_error must be in [0, 0.5), got {self.human_error}")
+            raise ValueError(
+                f"FusionParams.human_error must be in [0, 0.5), got {self.human_error}"
+            )
         if not 0.0 < self.detect_prob <= 1.0:
             raise ValueError(f"FusionParams.detect_prob must be in (0, 1], got {self.detect_prob}")
         if self.viewcone_half_fov_rad >= math.pi / 2:

@@ -13,11 +13,24 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import logsumexp
 
 FloatArray = NDArray[np.float64]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def log_sum_exp(a: ArrayLike, axis: int | None = None) -> FloatArray:
+    """``log sum_i exp(a_i)`` along ``axis`` (all elements for None), stable for -inf entries.
+
+    Written out because scipy's ``logsumexp`` costs ~0.3 ms per call in its array-API
+    dispatch, more than a whole mixture operation on the fusion's hot path.
+    """
+    arr = np.asarray(a, dtype=float)
+    amax = np.max(arr, axis=axis, keepdims=True)
+    amax = np.where(np.isfinite(amax), amax, 0.0)
+    with np.errstate(divide="ignore"):  # an all -inf slice is an empty sum: log 0 = -inf
+        out = np.log(np.sum(np.exp(arr - amax), axis=axis))
+    return np.asarray(out + (np.squeeze(amax) if axis is None else np.squeeze(amax, axis)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,7 +79,7 @@ class GaussianMixture:
     @property
     def log_total(self) -> float:
         """``log sum_k w_k``: the mixture's integral."""
-        return float(logsumexp(self.log_w))
+        return float(log_sum_exp(self.log_w))
 
     def normalized(self) -> GaussianMixture:
         """The same mixture with weights summing to one."""
@@ -113,7 +126,7 @@ def gaussian_logpdf(x: FloatArray, means: FloatArray, covs: FloatArray) -> Float
 def log_density(gm: GaussianMixture, x: ArrayLike) -> FloatArray:
     """``log p(x) = logsumexp_k (log w_k + log N(x; mu_k, Sigma_k))`` at points ``x (N,d)``."""
     pts = np.atleast_2d(np.asarray(x, dtype=float))
-    return np.asarray(logsumexp(gm.log_w[None, :] + gaussian_logpdf(pts, gm.means, gm.covs), axis=1))
+    return log_sum_exp(gm.log_w[None, :] + gaussian_logpdf(pts, gm.means, gm.covs), axis=1)
 
 
 def density(gm: GaussianMixture, x: ArrayLike) -> FloatArray:
@@ -167,7 +180,7 @@ def inner_product(f: GaussianMixture, g: GaussianMixture) -> float:
 def log_inner_product(f: GaussianMixture, g: GaussianMixture) -> float:
     """``log <f, g>`` computed stably in log space."""
     lo = _pairwise_log_overlap(f.means, f.covs, g.means, g.covs)
-    return float(logsumexp(f.log_w[:, None] + g.log_w[None, :] + lo))
+    return float(log_sum_exp(f.log_w[:, None] + g.log_w[None, :] + lo))
 
 
 def integral_squared_difference(f: GaussianMixture, g: GaussianMixture) -> float:

@@ -63,14 +63,32 @@ def clip_halfplane(poly: FloatArray, normal: ArrayLike, offset: float) -> FloatA
 
 
 def clip_convex(poly: FloatArray, clip: FloatArray) -> FloatArray:
-    """Intersection of two convex counter-clockwise polygons."""
+    """Intersection of two convex counter-clockwise polygons (Sutherland-Hodgman).
+
+    Plain Python floats: the polygons here have a handful of vertices, where per-element NumPy
+    calls cost more than the arithmetic (this runs once per fusion step for the viewcone).
+    """
     normals, offsets = polygon_halfplanes(clip)
-    out = poly
-    for n, o in zip(normals, offsets, strict=True):
-        out = clip_halfplane(out, n, float(o))
-        if len(out) == 0:
-            break
-    return out
+    pts = [(float(x), float(y)) for x, y in np.asarray(poly, dtype=float)]
+    for (nx, ny), o in zip(normals.tolist(), offsets.tolist(), strict=True):
+        if len(pts) < 3:
+            return np.empty((0, 2))
+        side = [nx * x + ny * y + o for x, y in pts]
+        out: list[tuple[float, float]] = []
+        count = len(pts)
+        for i in range(count):
+            j = (i + 1) % count
+            sp, sq = side[i], side[j]
+            if sp <= 0:
+                out.append(pts[i])
+            if (sp < 0 < sq) or (sq < 0 < sp):
+                t = sp / (sp - sq)
+                (px, py), (qx, qy) = pts[i], pts[j]
+                out.append((px + t * (qx - px), py + t * (qy - py)))
+        pts = out
+    if len(pts) < 3:
+        return np.empty((0, 2))
+    return _dedupe(np.array(pts))
 
 
 def polygon_area(poly: FloatArray) -> float:

@@ -1,6 +1,7 @@
 """The same filter step as policies.fusion on a fine grid: ground truth for the mixture.
 
-Prediction is the grid's random walk with the same per-step variance; the updates are the very
+Prediction is the grid's random walk with the same per-step variance (reflected at the walls:
+the grid covers exactly the map); the updates are the very
 likelihood objects the mixture fusion uses (policies.fusion.step_likelihoods), evaluated at the
 cell centres, so that any difference is the mixture's approximation, not a model difference.
 """
@@ -11,7 +12,6 @@ from policies.codebook import Codebook
 from policies.fusion import StepInput, step_likelihoods
 from policies.grid_filter import Grid, GridBelief, predict, update
 from policies.map_model import Map
-from policies.observation_models import Likelihood
 
 
 def map_grid(world: Map, cell_m: float) -> Grid:
@@ -21,11 +21,11 @@ def map_grid(world: Map, cell_m: float) -> Grid:
 
 
 def grid_fusion_step(
-    belief: GridBelief, step: StepInput, codebook: Codebook, bounds: Likelihood | None = None
+    belief: GridBelief, step: StepInput, codebook: Codebook
 ) -> tuple[GridBelief, float]:
     """Predict, then multiply in each likelihood of the step; returns belief and log evidence."""
     out = predict(belief, codebook.params.robber_process_var_m2)
-    likelihoods, _ = step_likelihoods(step, codebook, bounds)
+    likelihoods, _ = step_likelihoods(step, codebook)
     total = 0.0
     for lik in likelihoods:
         out, log_z = update(out, lik)

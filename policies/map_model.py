@@ -48,9 +48,17 @@ class Room:
         _set(self, "polygon_xy", tuple(_pt(p) for p in self.polygon_xy))
 
     def contains(self, x: float, y: float, tol: float = TOL_M) -> bool:
-        """Inside or on the boundary (within ``tol``)."""
-        normals, offsets = self.halfplanes()
-        return bool(np.all(normals @ np.array([x, y], float) + offsets <= tol))
+        """Inside or on the boundary (within ``tol``).
+
+        Plain floats: called per mixand and per step, where NumPy's call overhead dominates.
+        """
+        pts = self.polygon_xy
+        for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True):
+            ex, ey = x1 - x0, y1 - y0
+            # Outward normal of a CCW edge is (ey, -ex); distance beyond the edge's line.
+            if (ey * (x - x0) - ex * (y - y0)) > tol * math.hypot(ex, ey):
+                return False
+        return True
 
     @property
     def centroid_xy(self) -> Point:

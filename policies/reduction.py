@@ -40,9 +40,9 @@ import heapq
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import logsumexp
 
-from policies.gaussian_mixture import FloatArray, GaussianMixture
+from policies.gaussian_mixture import FloatArray, GaussianMixture, log_sum_exp
+from policies.runnalls_jit import greedy_runnalls_jit
 
 __all__ = ["merge_moments", "reduce_greedy_runnalls", "reduce_mixture", "runnalls_cost"]
 
@@ -90,7 +90,7 @@ def merge_moments(
     if mu.ndim != 2 or p.shape != (mu.shape[0], mu.shape[1], mu.shape[1]) or lw.size != len(mu):
         raise ValueError(f"merge_moments needs (m,), (m,d), (m,d,d); got {lw.shape}, {mu.shape}, "
                          f"{p.shape}")
-    log_total = float(logsumexp(lw)) if lw.size else -np.inf
+    log_total = float(log_sum_exp(lw)) if lw.size else -np.inf
     if not np.isfinite(log_total):
         raise ValueError("merge_moments needs at least one mixand with positive, finite weight")
     f = np.exp(lw - log_total)
@@ -340,10 +340,10 @@ def _elimination_logdet(r: _Mixands, c: _Mixands, iw: FloatArray, h: FloatArray)
     diff = [r.mu[:, k][:, None] - c.mu[:, k][None, :] for k in range(d)]
     m: dict[tuple[int, int], FloatArray] = {}
     for k in range(d):
-        for l in range(k, d):
-            e = (r.wcov[:, k, l][:, None] + c.wcov[:, k, l][None, :]) * iw
-            e += h * (diff[k] * diff[l])
-            m[k, l] = e
+        for col in range(k, d):
+            e = (r.wcov[:, k, col][:, None] + c.wcov[:, k, col][None, :]) * iw
+            e += h * (diff[k] * diff[col])
+            m[k, col] = e
     logdet = np.zeros_like(iw)
     prod = np.ones_like(iw)
     for k in range(d):
@@ -354,10 +354,10 @@ def _elimination_logdet(r: _Mixands, c: _Mixands, iw: FloatArray, h: FloatArray)
         if k % 2 == 1 or k == d - 1:
             logdet += np.log(prod)
             prod[...] = 1.0
-        for l in range(k + 1, d):
-            f = m[k, l] / piv
-            for q in range(l, d):
-                m[l, q] -= f * m[k, q]
+        for row in range(k + 1, d):
+            f = m[k, row] / piv
+            for q in range(row, d):
+                m[row, q] -= f * m[k, q]
     return logdet
 
 
@@ -576,7 +576,11 @@ class _RowMinima:
         self.key, self.sb, self.fresh = self.key[live], self.sb[live], self.fresh[live]
 
     def repair(
-        self, new_rows: FloatArray, keep_slot: IntArray, dead_slot: IntArray, alive: NDArray[np.bool_]
+        self,
+        new_rows: FloatArray,
+        keep_slot: IntArray,
+        dead_slot: IntArray,
+        alive: NDArray[np.bool_],
     ) -> None:
         """Update after the merged mixands ``keep_slot`` (rows ``new_rows``, slot-sorted)."""
         n_new = keep_slot.size
@@ -827,7 +831,8 @@ def _prune(m: _Mixands, prune_rel: float) -> _Mixands:
     diff = m.mu - mu_g[group]
     wcov_g = np.zeros_like(m.wcov)
     np.add.at(wcov_g, group, m.wcov + m.w[:, None, None] * diff[:, :, None] * diff[:, None, :])
-    return _Mixands.from_moments(w_g[surv], mu_g[surv], wcov_g[surv] / w_g[surv, None, None])
+    w_s = np.asarray(w_g[surv], dtype=float)
+    return _Mixands.from_moments(w_s, mu_g[surv], wcov_g[surv] / w_s[:, None, None])
 
 
 def _kd_blocks(mu: FloatArray, max_size: int) -> list[IntArray]:
@@ -900,6 +905,9 @@ def reduce_mixture(
        into spatial blocks reduced separately (:func:`_reduce_large`; approximate, bounds the
        memory of the ``8 n^2``-byte cost matrix).
 
+    2-D mixtures (the robber belief) take the compiled plain greedy algorithm instead
+    (policies.runnalls_jit): same merge sequence, faster than any of the above, no pruning.
+
     Deterministic (no random state). Any dimension ``d`` (closed-form BLAS kernel for d = 2,
     vectorised elimination otherwise). Weights must be magnitudes (densities); the result is
     in log space with the input's total weight.
@@ -911,6 +919,8 @@ def reduce_mixture(
         raise ValueError(f"max_exact must be at least 2, got {max_exact!r}")
     if gm.size <= target:
         return gm
+    if gm.dim == 2:  # the robber belief: plain greedy, compiled (no pruning needed)
+        return greedy_runnalls_jit(gm, target)
     m, log_total, centre = _working_copy(gm)
     if prune_rel > 0.0:
         m = _prune(m, prune_rel)

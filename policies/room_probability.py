@@ -8,6 +8,8 @@ conditional Gaussian over the room's vertical extent (below).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.special import ndtr, ndtri
 
@@ -66,7 +68,7 @@ def polygon_mass(means: FloatArray, covs: FloatArray, poly: FloatArray) -> Float
     s_cond = np.sqrt(np.maximum(syy - sxy * sxy / sxx, 1e-300))
     breaks = np.unique(poly[:, 0])
     total = np.zeros(len(means))
-    for x0, x1 in zip(breaks[:-1], breaks[1:], strict=True):
+    for x0, x1 in itertools.pairwise(breaks):
         u0 = ndtr((x0 - mx) / sx)
         u1 = ndtr((x1 - mx) / sx)
         u = u0[:, None] + (u1 - u0)[:, None] * _GL_T[None, :]

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import log_ndtr
 
-from policies.gaussian_mixture import FloatArray, GaussianMixture
+from policies.gaussian_mixture import FloatArray, GaussianMixture, log_sum_exp
 from policies.softmax import Softmax
 
 IntArray = NDArray[np.int64]
@@ -150,15 +150,6 @@ def _check_classes(cls: ArrayLike, batch: int, n_classes: int) -> IntArray:
     if batch and (c.min() < 0 or c.max() >= n_classes):
         raise ValueError(f"class index out of range for a {n_classes}-class model")
     return c.astype(np.int64)
-
-
-def _lse(a: FloatArray, axis: int) -> FloatArray:
-    """``log sum exp`` along ``axis`` (cheaper than scipy's for the small inner axes here)."""
-    amax = np.max(a, axis=axis, keepdims=True)
-    amax = np.where(np.isfinite(amax), amax, 0.0)
-    with np.errstate(divide="ignore"):  # an all -inf slice is an empty sum: log 0 = -inf
-        out = np.log(np.sum(np.exp(a - amax), axis=axis))
-    return np.asarray(out + np.squeeze(amax, axis))
 
 
 # --------------------------------------------------------------------------------------------
@@ -743,7 +734,7 @@ def _corrected(
         raise ValueError('method="sampling" needs an explicit rng')
     if r == 0 or bsz == 0:
         # The likelihood is constant: the evidence is P(j), the posterior the prior.
-        log_p = sub.bias - _lse(sub.bias[None, :], axis=1)
+        log_p = sub.bias - log_sum_exp(sub.bias[None, :], axis=1)
         return np.asarray(log_p[cls]), mu.copy(), sig.copy()
     m0, s0 = _project(sub, mu, sig)
     mq, sq = _project(sub, vb.post_means, vb.post_covs)
@@ -786,12 +777,13 @@ def _corrected(
 
 
 @dataclass(frozen=True, slots=True)
-class _LabelParts:
+class LabelParts:
     kept: NDArray[np.bool_]  # (K,) mixand kept unchanged (mass inside the label)
     kept_log_p: FloatArray  # (K,) log mean label probability of kept mixands (else -inf)
     log_w: FloatArray  # (P,) log weights of fused (mixand, class) pairs
     means: FloatArray  # (P,d)
     covs: FloatArray  # (P,d,d)
+    parent: IntArray  # (P,) index of the prior mixand each fused pair came from
 
 
 def _check_label(model: Softmax, classes: tuple[int, ...]) -> tuple[int, ...]:
@@ -817,7 +809,7 @@ def _log_evidence_upper(
     m = sub.wz.shape[0]
     r = sub.u.shape[0]
     if m == 1 or r == 0:
-        log_p = sub.bias - _lse(sub.bias[None, :], axis=1)
+        log_p = sub.bias - log_sum_exp(sub.bias[None, :], axis=1)
         return np.asarray(log_p[cls])
     m0, s0 = _project(sub, mu, sig)
     rows = np.arange(mu.shape[0])
@@ -835,9 +827,9 @@ def _log_evidence_upper(
     return np.asarray(np.minimum(np.min(bound, axis=1), 0.0))
 
 
-def _fuse_label_parts(
+def fuse_label_parts(
     gm: GaussianMixture, model: Softmax, classes: tuple[int, ...], skip_tol: float
-) -> _LabelParts:
+) -> LabelParts:
     if gm.dim != model.dim:
         raise ValueError(f"model is over {model.dim} components, mixture over {gm.dim}")
     if not 0.0 < skip_tol < 1.0:
@@ -860,7 +852,7 @@ def _fuse_label_parts(
     in_label = np.zeros(m)
     in_label[list(cl)] = 1.0
     if r == 0:
-        log_p_all = sub.bias - _lse(sub.bias[None, :], axis=1)
+        log_p_all = sub.bias - log_sum_exp(sub.bias[None, :], axis=1)
         outside = np.full(k_all, float(np.exp(log_p_all) @ (1.0 - in_label)))
         mean_log_p = np.broadcast_to(log_p_all[list(cl)], (k_all, len(cl)))
     else:
@@ -887,9 +879,10 @@ def _fuse_label_parts(
     rows_c = np.tile(np.asarray(cl, dtype=np.int64), idx.size)
     n_pairs = rows_k.size + int(kept.sum())
     log_cut = np.log(skip_tol / max(n_pairs, 1))
-    log_kept_total = _lse(np.append((gm.log_w + kept_log_p)[kept], -np.inf), axis=0)
+    log_kept_total = log_sum_exp(np.append((gm.log_w + kept_log_p)[kept], -np.inf), axis=0)
     if rows_k.size == 0:
-        return _LabelParts(kept, kept_log_p, np.zeros(0), gm.means[:0], gm.covs[:0])
+        empty = np.zeros(0, dtype=np.int64)
+        return LabelParts(kept, kept_log_p, np.zeros(0), gm.means[:0], gm.covs[:0], empty)
     mu = gm.means[rows_k]
     sig = gm.covs[rows_k]
 
@@ -903,7 +896,7 @@ def _fuse_label_parts(
     # rather than lose every component. Dropping these first also spares VB its slowest rows
     # (priors deep in another class's region).
     log_w_lower = gm.log_w[rows_k] + mean_log_p[~kept].reshape(-1)
-    log_total_lower = np.logaddexp(_lse(log_w_lower, axis=0), log_kept_total)
+    log_total_lower = np.logaddexp(log_sum_exp(log_w_lower, axis=0), log_kept_total)
     log_upper = gm.log_w[rows_k] + _log_evidence_upper(sub, mu, sig, rows_c)
     live = log_upper >= log_total_lower + log_cut
     rows_k, rows_c, mu, sig = rows_k[live], rows_c[live], mu[live], sig[live]
@@ -915,10 +908,10 @@ def _fuse_label_parts(
     log_w = gm.log_w[rows_k] + log_z
 
     # Final cut with the corrected weights (same budget: each dropped pair < total / n_pairs).
-    log_total = np.logaddexp(_lse(np.append(log_w, -np.inf), axis=0), log_kept_total)
+    log_total = np.logaddexp(log_sum_exp(np.append(log_w, -np.inf), axis=0), log_kept_total)
     keep_pair = log_w >= log_total + log_cut
     log_w, pm, pc = log_w[keep_pair], pm[keep_pair], pc[keep_pair]
-    return _LabelParts(kept, kept_log_p, log_w, pm, pc)
+    return LabelParts(kept, kept_log_p, log_w, pm, pc, rows_k[keep_pair])
 
 
 def fuse_label(
@@ -949,7 +942,7 @@ def fuse_label(
 
     The result has at most ``K * len(classes)`` mixands; reduction is left to the caller.
     """
-    parts = _fuse_label_parts(gm, model, classes, skip_tol)
+    parts = fuse_label_parts(gm, model, classes, skip_tol)
     keep = parts.kept
     return GaussianMixture(
         np.concatenate([(gm.log_w + parts.kept_log_p)[keep], parts.log_w]),
@@ -976,7 +969,7 @@ def fuse_mixture_likelihood(
     """
     if not 0.0 <= floor < 1.0:
         raise ValueError(f"floor must be in [0, 1), got {floor}")
-    parts = _fuse_label_parts(gm, model, classes, skip_tol)
+    parts = fuse_label_parts(gm, model, classes, skip_tol)
     log_floor = np.log(floor) if floor > 0.0 else -np.inf
     log_keep = np.log1p(-floor)
     # Untouched copy of every mixand, merged with the kept-unchanged label part where present.

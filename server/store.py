@@ -1,0 +1,388 @@
+"""The append-only SQLite event log of live sessions (issue 4).
+
+One file holds every session: a mutable ``sessions`` row per session (its status) and an
+append-only ``events`` log (triggers refuse UPDATE and DELETE). Every ``append`` commits before
+it returns, so a caller that acknowledges a human input after ``append`` never acknowledges
+something a crash can lose. Tables and value types: :mod:`server.store_schema`; payloads:
+:mod:`server.event_payloads`; the documented schema: ``server/EXPORT_SCHEMA.md``.
+
+Usage::
+
+    store = EventStore(Path("cnr.sqlite"))
+    s = store.create_session("mapA", world.digest, "both", stamp_s=t)
+    seq = store.append(s.id, EventKind.STATEMENT, "human", {...}, stamp_s=t)  # durable now
+    for ev in store.events(s.id, since_seq=0): ...
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import threading
+import uuid
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from server.event_payloads import Condition, EventKind, event_kind, validate_payload
+from server.store_schema import (
+    DDL,
+    EVENT_COLUMNS,
+    SCHEMA_VERSION,
+    SESSION_COLUMNS,
+    TRANSITIONS,
+    EventRecord,
+    SessionExists,
+    SessionRecord,
+    SessionStatus,
+    StoreError,
+    UnknownSession,
+    event_from_row,
+    finite_stamp,
+    plain_json,
+    session_from_row,
+)
+
+
+class NewEvent(NamedTuple):
+    """One event for :meth:`EventStore.append_many`."""
+
+    kind: EventKind | str
+    source: str
+    payload: Mapping[str, Any]
+    stamp_s: float
+
+
+def _prepare(
+    kind: EventKind | str, source: str, payload: Mapping[str, Any], stamp_s: float
+) -> tuple[float, str, str, str]:
+    """Validated ``(stamp_s, kind, source, payload_json)``; ValueError names the bad field."""
+    k = event_kind(kind)
+    if not isinstance(source, str) or not source.strip():
+        raise ValueError(f"source: expected a non-empty string, got {source!r}")
+    stamp = finite_stamp(stamp_s)
+    if not isinstance(payload, Mapping):
+        raise ValueError(f"payload: expected a mapping, got {type(payload).__name__}")
+    plain = plain_json(dict(payload), "payload")
+    return stamp, k.value, source, validate_payload(k, json.dumps(plain, allow_nan=False))
+
+
+class EventStore:
+    """The event log over one SQLite file; safe to share between threads.
+
+    One connection behind a lock: sqlite3 connections must not be used by two threads at
+    once, and a single writer makes ``seq`` a gapless total order of appends.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        try:
+            conn = sqlite3.connect(
+                self.path, isolation_level=None, check_same_thread=False, timeout=30.0
+            )
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot open the event store ({err})") from None
+        try:
+            self._configure(conn)
+        except sqlite3.DatabaseError as err:
+            conn.close()
+            raise StoreError(f"{self.path}: not a usable SQLite event store ({err})") from None
+        except BaseException:
+            conn.close()
+            raise
+        self._conn: sqlite3.Connection | None = conn
+
+    def _configure(self, conn: sqlite3.Connection) -> None:
+        mode = conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+        if str(mode).lower() != "wal":
+            raise StoreError(f"{self.path}: SQLite refused WAL mode (journal_mode={mode})")
+        # FULL, not NORMAL: in WAL mode NORMAL already survives a killed process, but only FULL
+        # fsyncs the log at every commit, so an acknowledged human input also survives a power
+        # cut or an OS crash. Measured cost: ~7k durable commits/s, far above human rates, and
+        # batched odometry amortises the fsync (append_many).
+        conn.execute("PRAGMA synchronous=FULL")
+        conn.execute("PRAGMA foreign_keys=ON")
+        conn.execute("BEGIN IMMEDIATE")  # two processes opening a new file: one creates it
+        try:
+            self._check_or_create(conn)
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
+
+    def _check_or_create(self, conn: sqlite3.Connection) -> None:
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise StoreError(
+                f"{self.path}: event store schema version {version} is newer than this cnr "
+                f"supports ({SCHEMA_VERSION}); upgrade cnr to open it"
+            )
+        if version == SCHEMA_VERSION:
+            return
+        if version != 0:
+            raise StoreError(
+                f"{self.path}: event store schema version {version} has no migration to "
+                f"{SCHEMA_VERSION}"
+            )
+        tables = conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
+        if tables:
+            names = ", ".join(sorted(t[0] for t in tables))
+            raise StoreError(
+                f"{self.path}: SQLite file has tables ({names}) but is not a cnr event store"
+            )
+        for statement in DDL:
+            conn.execute(statement)
+        conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    # ----------------------------------------------------------------- transactions
+    @contextmanager
+    def _tx(self, write: bool) -> Iterator[sqlite3.Connection]:
+        # isolation_level=None: sqlite3 opens no transaction by itself, so BEGIN is explicit.
+        # IMMEDIATE takes the write lock up front (no upgrade deadlock with another process);
+        # DEFERRED reads see one consistent snapshot.
+        with self._lock:
+            conn = self._conn
+            if conn is None:
+                raise StoreError(f"{self.path}: the event store is closed")
+            conn.execute("BEGIN IMMEDIATE" if write else "BEGIN DEFERRED")
+            try:
+                yield conn
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+
+    @staticmethod
+    def _session_row(conn: sqlite3.Connection, session_id: str) -> SessionRecord:
+        row = conn.execute(
+            f"SELECT {SESSION_COLUMNS} FROM sessions WHERE id = ?", (session_id,)
+        ).fetchone()
+        if row is None:
+            raise UnknownSession(session_id)
+        return session_from_row(row)
+
+    # ----------------------------------------------------------------- sessions
+    def create_session(
+        self,
+        map_name: str,
+        map_digest: str,
+        condition: Condition | str,
+        *,
+        stamp_s: float,
+        params: Mapping[str, Any] | None = None,
+        session_id: str | None = None,
+        source: str = "server",
+    ) -> SessionRecord:
+        """Insert a session (status ``created``) and its ``session_created`` event, atomically."""
+        sid = uuid.uuid4().hex if session_id is None else session_id
+        if not isinstance(sid, str) or not sid:
+            raise ValueError(f"session_id: expected a non-empty string, got {session_id!r}")
+        try:
+            cond = Condition(condition)
+        except ValueError:
+            known = ", ".join(c.value for c in Condition)
+            raise ValueError(f"condition: unknown {condition!r}; known: {known}") from None
+        plain_params = plain_json(dict(params or {}), "params")
+        payload = {
+            "map_name": map_name,
+            "map_digest": map_digest,
+            "condition": cond.value,
+            "params": plain_params,
+        }
+        stamp, kind, src, payload_json = _prepare(
+            EventKind.SESSION_CREATED, source, payload, stamp_s
+        )
+        with self._tx(write=True) as conn:
+            if conn.execute("SELECT 1 FROM sessions WHERE id = ?", (sid,)).fetchone():
+                raise SessionExists(f"session_id: a session {sid!r} already exists")
+            conn.execute(
+                f"INSERT INTO sessions ({SESSION_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (sid, map_name, map_digest, cond.value, SessionStatus.CREATED.value, stamp,
+                 None, None, json.dumps(plain_params, sort_keys=True, allow_nan=False)),
+            )
+            conn.execute(
+                "INSERT INTO events (session_id, stamp_s, kind, source, payload_json) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (sid, stamp, kind, src, payload_json),
+            )
+            return self._session_row(conn, sid)
+
+    def get_session(self, session_id: str) -> SessionRecord:
+        with self._tx(write=False) as conn:
+            return self._session_row(conn, session_id)
+
+    def list_sessions(self) -> list[SessionRecord]:
+        """All sessions, oldest first."""
+        with self._tx(write=False) as conn:
+            rows = conn.execute(
+                f"SELECT {SESSION_COLUMNS} FROM sessions ORDER BY created_s, id"
+            ).fetchall()
+        return [session_from_row(r) for r in rows]
+
+    def set_status(
+        self, session_id: str, status: SessionStatus | str, stamp_s: float
+    ) -> SessionRecord:
+        """Change the session's status (the row only: append the matching event yourself).
+
+        Sets ``started_s`` on the first ``running`` and ``stopped_s`` on ``stopped`` or
+        ``captured``. Setting the current status again changes nothing (safe to retry); any
+        other move not in :data:`TRANSITIONS` is a ValueError.
+        """
+        try:
+            new = SessionStatus(status)
+        except ValueError:
+            known = ", ".join(s.value for s in SessionStatus)
+            raise ValueError(f"status: unknown {status!r}; known: {known}") from None
+        stamp = finite_stamp(stamp_s)
+        with self._tx(write=True) as conn:
+            old = self._session_row(conn, session_id)
+            if new is old.status:
+                return old
+            if new not in TRANSITIONS[old.status]:
+                raise ValueError(
+                    f"status: session {session_id!r} cannot go from {old.status.value!r} to "
+                    f"{new.value!r}"
+                )
+            started = stamp if new is SessionStatus.RUNNING and old.started_s is None else None
+            stopped = stamp if new in (SessionStatus.STOPPED, SessionStatus.CAPTURED) else None
+            conn.execute(
+                "UPDATE sessions SET status = ?, started_s = COALESCE(started_s, ?), "
+                "stopped_s = COALESCE(stopped_s, ?) WHERE id = ?",
+                (new.value, started, stopped, session_id),
+            )
+            return self._session_row(conn, session_id)
+
+    # ----------------------------------------------------------------- events
+    def append(
+        self,
+        session_id: str,
+        kind: EventKind | str,
+        source: str,
+        payload: Mapping[str, Any],
+        stamp_s: float,
+    ) -> int:
+        """Append one event and commit it (fsynced) before returning its ``seq``."""
+        return self.append_many(session_id, [NewEvent(kind, source, payload, stamp_s)])[0]
+
+    def append_many(
+        self, session_id: str, events: Iterable[NewEvent | tuple[Any, ...]]
+    ) -> list[int]:
+        """Append several events in one transaction (all or none); return their seqs."""
+        rows = [_prepare(*NewEvent(*e)) for e in events]
+        if not rows:
+            return []
+        seqs: list[int] = []
+        with self._tx(write=True) as conn:
+            self._session_row(conn, session_id)
+            for stamp, kind, source, payload_json in rows:
+                cur = conn.execute(
+                    "INSERT INTO events (session_id, stamp_s, kind, source, payload_json) "
+                    "VALUES (?, ?, ?, ?, ?)",
+                    (session_id, stamp, kind, source, payload_json),
+                )
+                assert cur.lastrowid is not None  # an INSERT into a rowid table sets it
+                seqs.append(cur.lastrowid)
+        return seqs
+
+    def events(
+        self,
+        session_id: str,
+        since_seq: int = 0,
+        kinds: Iterable[EventKind | str] | None = None,
+        limit: int | None = None,
+    ) -> list[EventRecord]:
+        """The session's events with ``seq > since_seq`` in append order, of ``kinds`` if given."""
+        if isinstance(since_seq, bool) or not isinstance(since_seq, int) or since_seq < 0:
+            raise ValueError(f"since_seq: expected an integer >= 0, got {since_seq!r}")
+        if limit is not None and (not isinstance(limit, int) or limit < 1):
+            raise ValueError(f"limit: expected a positive integer or None, got {limit!r}")
+        sql = f"SELECT {EVENT_COLUMNS} FROM events WHERE session_id = ? AND seq > ?"
+        args: list[Any] = [session_id, since_seq]
+        if kinds is not None:
+            wanted = sorted({event_kind(k).value for k in kinds})
+            sql += f" AND kind IN ({', '.join('?' * len(wanted)) or 'NULL'})"
+            args += wanted
+        sql += " ORDER BY seq"
+        if limit is not None:
+            sql += f" LIMIT {limit}"
+        with self._tx(write=False) as conn:
+            self._session_row(conn, session_id)
+            rows = conn.execute(sql, args).fetchall()
+        return [event_from_row(r) for r in rows]
+
+    def snapshot(self, session_id: str) -> tuple[SessionRecord, list[EventRecord]]:
+        """The session row and all its events, read in one transaction (for exports)."""
+        with self._tx(write=False) as conn:
+            session = self._session_row(conn, session_id)
+            rows = conn.execute(
+                f"SELECT {EVENT_COLUMNS} FROM events WHERE session_id = ? ORDER BY seq",
+                (session_id,),
+            ).fetchall()
+        return session, [event_from_row(r) for r in rows]
+
+    def last_seq(self, session_id: str) -> int:
+        """The session's highest seq (0 if it has no event)."""
+        with self._tx(write=False) as conn:
+            self._session_row(conn, session_id)
+            row = conn.execute(
+                "SELECT MAX(seq) FROM events WHERE session_id = ?", (session_id,)
+            ).fetchone()
+        return int(row[0] or 0)
+
+    def close(self) -> None:
+        """Close the connection (idempotent); later calls raise StoreError."""
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+
+    def __enter__(self) -> EventStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class OdometryThrottle:
+    """Decides which odometry stamps to store, at most one per ``min_interval_s`` per robot.
+
+    A stamp is kept when it is at least ``min_interval_s`` after the robot's last kept stamp
+    (less a 1 µs slack, so that 10 Hz stamps written as 0.1 s steps are not lost to rounding);
+    stamps going back in time are dropped.
+    """
+
+    SLACK_S = 1e-6
+
+    def __init__(self, min_interval_s: float) -> None:
+        interval = finite_stamp(min_interval_s, "min_interval_s")
+        if interval < 0.0:
+            raise ValueError(f"min_interval_s: must be >= 0, got {min_interval_s!r}")
+        self.min_interval_s = interval
+        self._last_s: dict[str, float] = {}
+
+    def should_store(self, stamp_s: float, robot_id: str = "") -> bool:
+        stamp = finite_stamp(stamp_s)
+        last = self._last_s.get(robot_id, -math.inf)
+        if stamp - last < self.min_interval_s - self.SLACK_S or stamp < last:
+            return False
+        self._last_s[robot_id] = stamp
+        return True
+
+
+__all__ = [
+    "EventKind",
+    "EventRecord",
+    "EventStore",
+    "NewEvent",
+    "OdometryThrottle",
+    "SessionExists",
+    "SessionRecord",
+    "SessionStatus",
+    "StoreError",
+    "UnknownSession",
+]
+
