@@ -1,0 +1,141 @@
+"""Request and response bodies of the REST API (pydantic v2; requests refuse unknown fields,
+non-finite numbers and type coercions)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.event_payloads import Condition
+
+Point = tuple[float, float]
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class SessionCreate(_Request):
+    map: str = Field(min_length=1, max_length=64, description="a bundled map name")
+    condition: Condition = Field(description="which human channels are open")
+    robot_id: str | None = Field(None, min_length=1, max_length=64,
+                                 description="the cop this session drives (default: settings)")
+    rate_hz: float | None = Field(None, gt=0.0, le=50.0, description="policy loop rate [Hz]")
+
+
+class AnswerIn(_Request):
+    answer: Literal["yes", "no", "skip"]
+
+
+class StatementIn(_Request):
+    positive: bool
+    relation: str = Field(min_length=1, max_length=64)
+    reference: str = Field(min_length=1, max_length=128)
+
+
+class RobotOut(BaseModel):
+    id: str
+    role: str
+    alive: bool
+    pose: tuple[float, float, float] | None = None
+
+
+class SessionOut(BaseModel):
+    id: str
+    map: str
+    condition: str
+    status: str
+    created_s: float
+    started_s: float | None
+    stopped_s: float | None
+    robots: list[RobotOut]
+    elapsed_s: float | None
+    planner: str | None = None
+
+
+class QuestionOut(BaseModel):
+    id: str
+    text: str
+    kind: str
+    value: float | None
+    asked_s: float
+
+
+class SeqOut(BaseModel):
+    seq: int
+
+
+class StatementOut(BaseModel):
+    seq: int
+    text: str
+
+
+class DetectionOut(BaseModel):
+    seq: int
+    robot_id: str
+    x_m: float
+    y_m: float
+    stamp_s: float
+
+
+class DecisionOut(BaseModel):
+    seq: int
+    captured: bool
+
+
+class Vocabulary(BaseModel):
+    targets: list[str]
+    relations: list[str]
+    rooms: list[str]
+    objects: list[str]
+    cop: list[str]
+
+
+class Heatmap(BaseModel):
+    bounds: tuple[float, float, float, float]
+    shape: tuple[int, int]
+    png_base64: str
+
+
+class BeliefOut(BaseModel):
+    seq: int
+    stamp_s: float
+    n_mixands: int
+    weights: list[float]
+    means: list[Point]
+    covs: list[tuple[Point, Point]]
+    room_probs: dict[str, float]
+    mean: Point
+    cov: tuple[Point, Point]
+    heatmap: Heatmap
+    cop: tuple[float, float, float] | None
+    path: list[Point]
+    search_room: str | None
+
+
+class CameraOut(BaseModel):
+    id: str
+    name: str
+    room: str | None
+    stamp_s: float | None
+
+
+class MapSummary(BaseModel):
+    name: str
+    digest: str
+
+
+class HealthRobot(BaseModel):
+    id: str
+    role: str
+    alive: bool
+
+
+class Health(BaseModel):
+    status: str
+    database: str
+    zenoh: str
+    robots: list[HealthRobot]
+    viser_port: int | None
+    wire: dict[str, object]

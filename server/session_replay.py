@@ -1,0 +1,142 @@
+"""Rebuild a session's belief from its event log: the live engine and the replay share this.
+
+Each policy step ends with a ``belief_summary`` event. The step's inputs are the events logged
+since the previous step: the last ``odometry`` before it (the cop's pose), every ``statement``
+and yes/no ``answer`` (to a ``question_asked``), and whether any ``detection`` arrived. The live
+engine feeds :class:`InputLog` the same events in the same order as it appends them, so
+replaying the log reproduces its belief exactly (same code, same floats).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from policies.codebook import Codebook, Statement, StatementSource, make_statement
+from policies.fusion import StepInput, fusion_step, initial_belief
+from policies.fusion_params import FusionParams
+from policies.gaussian_mixture import GaussianMixture
+from policies.map_model import Map
+from server.event_payloads import EventKind
+
+#: At most this many questions are open; asking another withdraws the oldest.
+MAX_OPEN_QUESTIONS = 3
+
+
+@dataclass
+class InputLog:
+    """What the event log says so far: pending step inputs, questions, detections, capture."""
+
+    world: Map
+    cop_pose: tuple[float, float, float] | None = None
+    questions: dict[str, dict[str, Any]] = field(default_factory=dict)
+    asked_s: dict[str, float] = field(default_factory=dict)
+    open_questions: list[str] = field(default_factory=list)
+    answered: set[str] = field(default_factory=set)
+    pending_detections: dict[int, dict[str, Any]] = field(default_factory=dict)
+    captured: dict[str, Any] | None = None
+    steps: int = 0
+    _statements: list[Statement] = field(default_factory=list)
+    _detected: bool = False
+
+    def feed(self, kind: EventKind | str, payload: Mapping[str, Any], seq: int,
+             stamp_s: float) -> StepInput | None:
+        """Take one logged event; a ``belief_summary`` closes the step and returns its input."""
+        k = EventKind(kind)
+        if k is EventKind.ODOMETRY:
+            self.cop_pose = (payload["x_m"], payload["y_m"], payload["heading_rad"])
+        elif k is EventKind.STATEMENT:
+            self._statements.append(make_statement(
+                self.world, payload["positive"], payload["relation"], payload["reference"],
+                StatementSource.PUSH))
+        elif k is EventKind.QUESTION_ASKED:
+            qid = payload["question_id"]
+            self.questions[qid] = dict(payload)
+            self.asked_s[qid] = stamp_s
+            self.open_questions.append(qid)
+            del self.open_questions[:-MAX_OPEN_QUESTIONS]
+        elif k is EventKind.ANSWER:
+            qid = payload["question_id"]
+            self.answered.add(qid)
+            if qid in self.open_questions:
+                self.open_questions.remove(qid)
+            q = self.questions[qid]
+            if payload["answer"] != "skip":
+                self._statements.append(make_statement(
+                    self.world, payload["answer"] == "yes", q["relation"], q["reference"],
+                    StatementSource.PULL))
+        elif k is EventKind.DETECTION:
+            self._detected = True
+            self.pending_detections[seq] = {**payload, "seq": seq, "stamp_s": stamp_s}
+        elif k in (EventKind.DETECTION_CONFIRMED, EventKind.DETECTION_REJECTED):
+            self.pending_detections.pop(payload["detection_seq"], None)
+        elif k is EventKind.CAPTURE:
+            self.captured = dict(payload)
+        elif k is EventKind.BELIEF_SUMMARY:
+            return self.take_step()
+        return None
+
+    def take_step(self) -> StepInput:
+        """Close the current step: its input, and start collecting the next one."""
+        step = StepInput(
+            cop_pose=self.cop_pose,
+            statements=tuple(self._statements),
+            detected=None if self.cop_pose is None else self._detected,
+        )
+        self._statements = []
+        self._detected = False
+        self.steps += 1
+        return step
+
+    @property
+    def pending_statements(self) -> int:
+        return len(self._statements)
+
+
+def replay_belief(
+    world: Map, events: Iterable[tuple[EventKind | str, Mapping[str, Any], int, float]],
+    params: FusionParams | None = None,
+) -> tuple[GaussianMixture, InputLog]:
+    """The belief after every step in ``events`` (``(kind, payload, seq, stamp_s)``), and the
+    log state (pending inputs, open questions) to carry on from."""
+    p = params or FusionParams()
+    codebook = Codebook(world, p)
+    belief = initial_belief(world, p.initial_mixands)
+    log = InputLog(world)
+    for kind, payload, seq, stamp in events:
+        step = log.feed(kind, payload, seq, stamp)
+        if step is not None:
+            belief = fusion_step(belief, step, codebook).belief
+    return belief, log
+
+
+def _load_world(name: str) -> Map:
+    from maps import bundled_map_path
+    from policies.map_loader import load_map
+
+    return load_map(bundled_map_path(name))
+
+
+def replay_inputs_from_export(path: Path | str, world: Map | None = None) -> list[StepInput]:
+    """The fusion inputs of every policy step of an exported session (``cnr export``), in order.
+
+    ``world`` defaults to the bundled map the session names; feeding the returned inputs to
+    :func:`policies.fusion.fusion_step` from :func:`policies.fusion.initial_belief` (default
+    :class:`FusionParams`) reproduces the live session's belief.
+    """
+    from server.export import read_exported_events
+
+    session, events = read_exported_events(path)
+    w = world if world is not None else _load_world(str(session["map_name"]))
+    if world is not None and world.digest != session.get("map_digest", world.digest):
+        raise ValueError(f"world: map digest {world.digest[:12]} is not the session's "
+                         f"{str(session['map_digest'])[:12]}")
+    log = InputLog(w)
+    steps = []
+    for ev in events:
+        step = log.feed(ev["kind"], ev["payload"], ev["seq"], ev["stamp_s"])
+        if step is not None:
+            steps.append(step)
+    return steps

@@ -1,0 +1,86 @@
+"""Server settings from the environment (prefix ``CNR_``) or an env file, via pydantic-settings.
+
+Lists (tokens, endpoints) are comma-separated strings in the environment:
+``CNR_OPERATOR_TOKENS=abc,def``. Nothing here opens anything: :func:`server.app.create_app`
+does that in its lifespan.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from robot_agent.zenoh_config import ZenohSettings
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def split_csv(text: str) -> tuple[str, ...]:
+    """``"a, b,,c"`` -> ``("a", "b", "c")``."""
+    return tuple(p.strip() for p in text.split(",") if p.strip())
+
+
+class Settings(BaseSettings):
+    """Everything ``cnr serve`` / ``cnr demo`` can be told; see the field descriptions."""
+
+    model_config = SettingsConfigDict(env_prefix="CNR_", env_file=None, extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    data_dir: Path = Path("cnr-data")
+    db_path: Path | None = Field(None, description="SQLite file (default data_dir/cnr.sqlite)")
+    operator_tokens: str = Field("", description="comma-separated bearer tokens")
+    experimenter_tokens: str = Field("", description="comma-separated bearer tokens")
+    site: str = "lab"
+    default_robot_id: str = "cop1"
+    zenoh_mode: Literal["peer", "client", "router"] = "peer"
+    zenoh_listen: str = Field("tcp/127.0.0.1:7447", description="comma-separated endpoints")
+    zenoh_connect: str = Field("", description="comma-separated endpoints (a router)")
+    zenoh_user: str | None = None
+    zenoh_password: str | None = Field(None, repr=False)
+    zenoh_usrpwd_file: Path | None = None
+    zenoh_tls_root_ca: Path | None = None
+    zenoh_tls_cert: Path | None = None
+    zenoh_tls_key: Path | None = None
+    policy_rate_hz: float = Field(2.0, gt=0.0, le=50.0)
+    question_refresh_s: float = Field(15.0, gt=0.0)
+    max_body_bytes: int = Field(64 * 1024, ge=1024)
+    policy_dir: Path | None = Field(None, description="where solved policy files are cached")
+    web_dir: Path = REPO_ROOT / "web"
+    viser_enabled: bool = False
+    viser_port: int = Field(0, ge=0, le=65535)
+
+    @field_validator("policy_rate_hz", "question_refresh_s")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError(f"must be finite, got {v!r}")
+        return v
+
+    @property
+    def database_path(self) -> Path:
+        return self.db_path if self.db_path is not None else self.data_dir / "cnr.sqlite"
+
+    def tokens(self) -> dict[str, str]:
+        """token -> role; an experimenter token listed as both counts as experimenter."""
+        out = {t: "operator" for t in split_csv(self.operator_tokens)}
+        out.update({t: "experimenter" for t in split_csv(self.experimenter_tokens)})
+        return out
+
+    def zenoh(self) -> ZenohSettings:
+        """The server's Zenoh session settings (ValueError names a bad endpoint)."""
+        return ZenohSettings(
+            mode=self.zenoh_mode,
+            listen=split_csv(self.zenoh_listen),
+            connect=split_csv(self.zenoh_connect),
+            username=self.zenoh_user,
+            password=self.zenoh_password,
+            usrpwd_dictionary_file=self.zenoh_usrpwd_file,
+            tls_root_ca=self.zenoh_tls_root_ca,
+            tls_cert=self.zenoh_tls_cert,
+            tls_key=self.zenoh_tls_key,
+        )
