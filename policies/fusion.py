@@ -127,7 +127,10 @@ def step_likelihoods(step: StepInput, codebook: Codebook) -> tuple[list[Likeliho
 def fusion_step(belief: GaussianMixture, step: StepInput, codebook: Codebook) -> StepResult:
     """Predict, keep the belief inside the map, apply the viewcone and each statement, reduce."""
     params = codebook.params
-    gm = predict_robber(belief, codebook.world, params).normalized()
+    # Reduce the door mixands away first: every update after this costs per mixand, the
+    # compiled reduction ~50 us.
+    gm = reduce_mixture(predict_robber(belief, codebook.world, params), params.max_mixands)
+    gm = gm.normalized()
     likelihoods, skipped = step_likelihoods(step, codebook)
     total = 0.0
     for lik in likelihoods:
