@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from policies import map_geometry as geo
 from policies.gaussian_mixture import FloatArray
 
 _EPS = 1e-12
@@ -20,22 +21,13 @@ def rotation(angle_rad: float) -> FloatArray:
 
 
 def box_polygon(min_x: float, min_y: float, max_x: float, max_y: float) -> FloatArray:
-    """Axis-aligned box as a counter-clockwise polygon."""
-    return np.array([[min_x, min_y], [max_x, min_y], [max_x, max_y], [min_x, max_y]], float)
+    """Axis-aligned box as a counter-clockwise ``(4, 2)`` array (policies.map_geometry)."""
+    return np.array(geo.box_polygon(min_x, min_y, max_x, max_y), dtype=float)
 
 
 def polygon_halfplanes(vertices_xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Unit outward normals and offsets of a convex counter-clockwise polygon's edges.
-
-    Edge ``i`` runs from vertex ``i`` to ``i+1``; its outward normal is the edge direction
-    rotated by -90 degrees; the offset ``o_i = -n_i . v_i`` puts the edge on ``n_i.x + o_i = 0``.
-    """
-    v = np.asarray(vertices_xy, dtype=float)
-    edges = np.roll(v, -1, axis=0) - v
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-    normals /= np.linalg.norm(normals, axis=1)[:, None]
-    offsets = -np.einsum("ij,ij->i", normals, v)
-    return normals, offsets
+    """Unit outward normals and offsets of a convex CCW polygon (policies.map_geometry)."""
+    return geo.halfplanes(np.asarray(vertices_xy, dtype=float))  # type: ignore[arg-type]
 
 
 def clip_halfplane(poly: FloatArray, normal: ArrayLike, offset: float) -> FloatArray:
@@ -62,17 +54,18 @@ def clip_halfplane(poly: FloatArray, normal: ArrayLike, offset: float) -> FloatA
     return _dedupe(np.array(out))
 
 
-def clip_convex(poly: FloatArray, clip: FloatArray) -> FloatArray:
-    """Intersection of two convex counter-clockwise polygons (Sutherland-Hodgman).
+def clip_polygon_points(
+    pts: list[tuple[float, float]], planes: tuple[FloatArray, FloatArray]
+) -> list[tuple[float, float]]:
+    """Sutherland-Hodgman: keep the part of convex ``pts`` where every ``n.x + o <= 0``.
 
     Plain Python floats: the polygons here have a handful of vertices, where per-element NumPy
     calls cost more than the arithmetic (this runs once per fusion step for the viewcone).
     """
-    normals, offsets = polygon_halfplanes(clip)
-    pts = [(float(x), float(y)) for x, y in np.asarray(poly, dtype=float)]
+    normals, offsets = planes
     for (nx, ny), o in zip(normals.tolist(), offsets.tolist(), strict=True):
-        if len(pts) < 3:
-            return np.empty((0, 2))
+        if not pts:
+            break
         side = [nx * x + ny * y + o for x, y in pts]
         out: list[tuple[float, float]] = []
         count = len(pts)
@@ -86,9 +79,16 @@ def clip_convex(poly: FloatArray, clip: FloatArray) -> FloatArray:
                 (px, py), (qx, qy) = pts[i], pts[j]
                 out.append((px + t * (qx - px), py + t * (qy - py)))
         pts = out
-    if len(pts) < 3:
+    return pts
+
+
+def clip_convex(poly: FloatArray, clip: FloatArray) -> FloatArray:
+    """Intersection of two convex counter-clockwise polygons; empty ``(0, 2)`` if degenerate."""
+    pts = [(float(x), float(y)) for x, y in np.asarray(poly, dtype=float)]
+    out = clip_polygon_points(pts, polygon_halfplanes(clip))
+    if len(out) < 3:
         return np.empty((0, 2))
-    return _dedupe(np.array(pts))
+    return _dedupe(np.array(out))
 
 
 def polygon_area(poly: FloatArray) -> float:

@@ -115,22 +115,14 @@ def convexity_defects(poly: Sequence[Point], tol: float) -> list[tuple[int | Non
 
 
 def clip_convex(subject: Sequence[Point], clip: Sequence[Point]) -> list[Point]:
-    """Intersection of convex polygon ``subject`` with CCW convex ``clip`` (Sutherland-Hodgman)."""
-    out = list(subject)
-    normals, offsets = halfplanes(clip)
-    for n, o in zip(normals, offsets, strict=True):
-        if not out:
-            break
-        inp, out = out, []
-        for i, p in enumerate(inp):
-            q = inp[(i + 1) % len(inp)]
-            dp, dq = float(n @ p + o), float(n @ q + o)
-            if dp <= 0:
-                out.append(p)
-            if (dp < 0 < dq) or (dq < 0 < dp):
-                t = dp / (dp - dq)
-                out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
-    return out
+    """Intersection of convex polygon ``subject`` with CCW convex ``clip`` (Sutherland-Hodgman).
+
+    Vertex lists in and out; the clipping itself is policies.geometry's. Unlike that one,
+    an intersection of less than three vertices comes back as it is, not empty.
+    """
+    from policies.geometry import clip_polygon_points  # geometry imports this module
+
+    return clip_polygon_points(list(subject), halfplanes(clip))
 
 
 def overlap_thickness(a: Sequence[Point], b: Sequence[Point]) -> tuple[float, float]:
