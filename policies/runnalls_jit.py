@@ -3,8 +3,8 @@
 The greedy algorithm is a loop of data-dependent steps (find the cheapest pair, merge it,
 update the costs that changed), so NumPy pays its per-call overhead at every merge: ~100 us
 per merge here, 100 ms for 1000 -> 20 mixands. Compiled, the same loop is a few
-microseconds per merge. Same algorithm and merge order as the NumPy implementations in
-policies.reduction and policies.reduction_small (ties aside).
+microseconds per merge. Same algorithm and merge order as the NumPy reference
+``policies.reduction.reduce_greedy_runnalls`` (ties aside).
 
 Runnalls (2007), ALGORITHMS.md "Mixture reduction": merging ``i`` and ``j`` gives
 

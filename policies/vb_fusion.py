@@ -107,6 +107,9 @@ def _log_evidence_upper(
 def fuse_label_parts(
     gm: GaussianMixture, model: Softmax, classes: tuple[int, ...], skip_tol: float
 ) -> LabelParts:
+    """The pieces of ``p(x) P(label|x)`` per prior mixand (see :func:`fuse_label`): mixands
+    kept unchanged with their mean label probability, and the fused (mixand, class) pairs,
+    ``w_k z_kc N_kc``, with the index of the mixand each came from."""
     if gm.dim != model.dim:
         raise ValueError(f"model is over {model.dim} components, mixture over {gm.dim}")
     if not 0.0 < skip_tol < 1.0:

@@ -23,8 +23,8 @@ Notation: a prior ``N(x; mu, S)`` over ``x`` in R^n, an ``m``-class softmax with
 Bouchard's bound ``log sum_c e^{y_c} <= alpha + sum_c log(1 + e^{y_c - alpha})`` followed by the
 Jaakkola-Jordan bound on each ``log(1 + e^t)`` gives a quadratic lower bound on ``log P(j|x)``,
 hence a Gaussian approximate posterior ``N(mu_hat, S_hat)`` and a lower bound
-``log C_hat <= log P(j) = log int P(j|x) N(x; mu, S) dx``. The bound is loose; policies.
-vb_correction corrects it.
+``log C_hat <= log P(j) = log int P(j|x) N(x; mu, S) dx``. The bound is loose;
+policies.vb_correction corrects it.
 """
 
 from __future__ import annotations
