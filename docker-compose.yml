@@ -1,8 +1,49 @@
-# Deployment recipe: a Zenoh router that robots and cameras on other machines connect to.
-# The server, simulated robots and cameras join as services when they exist (service issue).
+# Deployment recipe: a Zenoh router, the cnr server and simulated agents, each a service, all
+# talking through the router (every Zenoh client has an explicit connect endpoint to it).
+# Real robots and cameras on other machines connect to the router's port 7447 the same way.
+# Tokens: set CNR_OPERATOR_TOKENS / CNR_EXPERIMENTER_TOKENS in the environment or a .env file.
+x-cnr-image: &cnr-image
+  build: .
+  image: cnr:latest
+  restart: unless-stopped
+  depends_on:
+    - zenohd
+
 services:
   zenohd:
     image: eclipse/zenoh:1.10.2
     restart: unless-stopped
     ports:
       - "7447:7447"
+
+  server:
+    <<: *cnr-image
+    command: ["cnr", "serve", "--host", "0.0.0.0", "--port", "8000", "--data-dir", "/data"]
+    environment:
+      CNR_ZENOH_MODE: client
+      CNR_ZENOH_LISTEN: ""
+      CNR_ZENOH_CONNECT: tcp/zenohd:7447
+      CNR_OPERATOR_TOKENS: ${CNR_OPERATOR_TOKENS:?set operator tokens}
+      CNR_EXPERIMENTER_TOKENS: ${CNR_EXPERIMENTER_TOKENS:?set experimenter tokens}
+    ports:
+      - "8000:8000"
+    volumes:
+      - cnr-data:/data
+
+  cop:
+    <<: *cnr-image
+    command: ["cnr", "robot", "--role", "cop", "--id", "cop1", "--map", "mapA",
+              "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
+
+  robber:
+    <<: *cnr-image
+    command: ["cnr", "robot", "--role", "robber", "--id", "robber1", "--mode", "goal",
+              "--map", "mapA", "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
+
+  cameras:
+    <<: *cnr-image
+    command: ["cnr", "camera", "--map", "mapA", "--zenoh-mode", "client",
+              "--connect", "tcp/zenohd:7447"]
+
+volumes:
+  cnr-data:

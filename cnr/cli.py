@@ -12,8 +12,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from cnr import serve_cli
 from cnr.bench_cli import bench_app
 from cnr.maps_cli import maps_app
+from robot_agent import cli as robot_agent_cli
 
 app = typer.Typer(
     help="Collaborative human-robot target search (cops and robbers).",
@@ -22,6 +24,8 @@ app = typer.Typer(
 )
 app.add_typer(maps_app, name="maps")
 app.add_typer(bench_app, name="bench")
+serve_cli.register(app)  # serve, demo, export
+robot_agent_cli.register(app)  # robot, camera
 
 BUNDLED_LOGS = Path(__file__).parent / "data" / "logs"
 
@@ -41,7 +45,11 @@ def _fmt(v: Any) -> str:
 def replay(
     logs: Annotated[
         list[Path] | None,
-        typer.Argument(help="Log files or folders of them (default: the bundled mapA logs)."),
+        typer.Argument(
+            help="Log files or folders of them (default: the bundled mapA logs), or folders "
+            "written by `cnr export` (the live session's inputs are fused again and checked "
+            "against its logged beliefs)."
+        ),
     ] = None,
     map_file: Annotated[
         Path | None, typer.Option("--map", help="Map file (default: the log's bundled map).")
@@ -54,10 +62,22 @@ def replay(
     """Replay logged experiments through the fusion and score the belief against the truth."""
     from cnr.replay import aggregate
     from cnr.replay import replay as run_replay
+    from cnr.replay_export import is_export, replay_export
     from cnr.replay_log import LogError, load_log
     from maps import bundled_map_path
     from policies.map_loader import MapError, load_map
 
+    exports = [p for p in (logs or []) if is_export(p)]
+    if exports:
+        if len(exports) != len(logs or []):
+            raise typer.BadParameter("give either exported sessions or experiment logs, not both")
+        try:
+            out = [replay_export(p) for p in exports]
+        except (KeyError, ValueError, OSError) as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(json.dumps(out if len(out) > 1 else out[0], indent=2, default=str))
+        return
     paths = _expand(logs or [BUNDLED_LOGS / "mapA"])
     if not paths:
         raise typer.BadParameter("no log files found")

@@ -1,15 +1,19 @@
-"""The belief as a floor heatmap: a density grid, its colours and a PNG.
+"""The belief as a floor heatmap: a density grid, its colours, a PNG and an update throttle.
 
 Shared by the viser scene (:mod:`server.scene`) and the REST API (a PNG of the same picture).
 Grid convention: ``density[j, i]`` is the value at the centre of cell ``(i, j)``, row ``j``
-counting **up** from ``y_min`` (map frame, y north). Pictures (:func:`heatmap_png`) are flipped
-so that north is at the top, as image viewers expect row 0 at the top.
+counting **up** from ``y_min`` (map frame, y north), as arrays index. Pictures (RGB images,
+PNGs) are north-up, row 0 at ``y_max``, as image viewers expect.
 """
 
 from __future__ import annotations
 
 import io
 import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
@@ -40,8 +44,8 @@ def grid_centres(bounds: Bounds, cell_m: float) -> tuple[FloatArray, FloatArray,
     # The small slack stops a float like 10.000000001 / 0.1 from adding an empty cell.
     nx = max(1, math.ceil((x1 - x0) / cell_m - 1e-9))
     ny = max(1, math.ceil((y1 - y0) / cell_m - 1e-9))
-    xs = x0 + (np.arange(nx) + 0.5) * cell_m
-    ys = y0 + (np.arange(ny) + 0.5) * cell_m
+    xs = np.asarray(x0 + (np.arange(nx) + 0.5) * cell_m, dtype=np.float64)
+    ys = np.asarray(y0 + (np.arange(ny) + 0.5) * cell_m, dtype=np.float64)
     return xs, ys, (x0, y0, x0 + nx * cell_m, y0 + ny * cell_m)
 
 
@@ -99,8 +103,12 @@ def colorize(
     return np.ascontiguousarray(rgba[..., :3])
 
 
-def as_rgb(image: NDArray[np.generic], cmap: str = "viridis") -> NDArray[np.uint8]:
-    """A density grid ``(ny, nx)`` colourised, or an RGB ``(ny, nx, 3) uint8`` passed through."""
+def as_picture(image: NDArray[np.generic], cmap: str = "viridis") -> NDArray[np.uint8]:
+    """A north-up RGB picture ``(ny, nx, 3) uint8`` (row 0 = max y).
+
+    A density grid ``(ny, nx)`` (row 0 = min y, as :func:`belief_heatmap` returns) is
+    colourised and flipped; an RGB ``(ny, nx, 3) uint8`` is taken to be a picture already.
+    """
     arr = np.asarray(image)
     if arr.ndim == 3:
         if arr.shape[2] != 3 or arr.dtype != np.uint8 or arr.shape[0] == 0 or arr.shape[1] == 0:
@@ -108,12 +116,79 @@ def as_rgb(image: NDArray[np.generic], cmap: str = "viridis") -> NDArray[np.uint
                 f"an RGB image must be (ny, nx, 3) uint8, got {arr.shape} {arr.dtype}"
             )
         return np.ascontiguousarray(arr)
-    return colorize(arr.astype(float), cmap=cmap)
+    return np.ascontiguousarray(np.flipud(colorize(arr.astype(float), cmap=cmap)))
 
 
 def heatmap_png(values: NDArray[np.generic], cmap: str = "viridis") -> bytes:
-    """PNG bytes of a density grid (or RGB image), north up: row ``ny - 1`` drawn at the top."""
-    rgb = np.ascontiguousarray(np.flipud(as_rgb(values, cmap)))
+    """PNG bytes of a density grid or an RGB picture (see :func:`as_picture`), north up."""
     buf = io.BytesIO()
-    Image.fromarray(rgb).save(buf, format="PNG")
+    Image.fromarray(as_picture(values, cmap)).save(buf, format="PNG")
     return buf.getvalue()
+
+
+class BeliefThrottle:
+    """At most one send per ``period_s``, none when the content is unchanged, and the latest
+    content always sent in the end (a deferred send fires once the period has passed)."""
+
+    def __init__(self, period_s: float, send: Callable[[Any], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (math.isfinite(period_s) and period_s >= 0.0):
+            raise ValueError(f"period_s must be finite and >= 0, got {period_s!r}")
+        self._period_s = period_s
+        self._send = send
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._last_send_s = -math.inf
+        self._last_key: bytes | None = None
+        self._pending: tuple[Any, bytes] | None = None
+        self._timer: threading.Timer | None = None
+        self._closed = False
+        self.sends = 0
+        self.skips = 0
+
+    @property
+    def pending(self) -> bool:
+        """Content waiting for its deferred send."""
+        with self._lock:
+            return self._pending is not None
+
+    def offer(self, payload: Any, key: bytes) -> str:
+        """Offer new content; returns ``"sent"``, ``"deferred"`` or ``"unchanged"``."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("the belief throttle is closed (scene stopped)")
+            if key == self._last_key:
+                self._pending = None  # content went back to what is on screen
+                self.skips += 1
+                return "unchanged"
+            wait_s = self._last_send_s + self._period_s - self._clock()
+            if wait_s > 0.0:
+                self._pending = (payload, key)
+                if self._timer is None:
+                    self._timer = threading.Timer(wait_s, self._flush_pending)
+                    self._timer.daemon = True
+                    self._timer.start()
+                return "deferred"
+            self._send_locked(payload, key)
+            return "sent"
+
+    def _send_locked(self, payload: Any, key: bytes) -> None:
+        self._send(payload)
+        self._last_send_s = self._clock()
+        self._last_key = key
+        self.sends += 1
+
+    def _flush_pending(self) -> None:
+        with self._lock:
+            self._timer = None
+            if self._pending is not None and not self._closed:
+                payload, key = self._pending
+                self._pending = None
+                self._send_locked(payload, key)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None

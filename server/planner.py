@@ -82,50 +82,59 @@ class FallbackPlanner:
 
 
 class HierarchicalPlanner:
-    """Adapter from ``policies.hierarchy.HierarchicalPolicy`` to :class:`Planner`."""
+    """Adapter from ``policies.hierarchy.HierarchicalPolicy`` to :class:`Planner`; falls back
+    to the greedy planner for a step it cannot decide (cop pose unknown or in a doorway)."""
 
     name = "hierarchical"
 
-    def __init__(self, policy: Any) -> None:
+    def __init__(self, world: Map, policy: Any) -> None:
         self.policy = policy
+        self.fallback = FallbackPlanner(world)
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
                n_questions: int = 3) -> Plan:
-        d = self.policy.decide(belief, cop_pose, n_questions=n_questions)
+        if cop_pose is None:
+            return self.fallback.decide(belief, cop_pose, n_questions)
+        try:
+            d = self.policy.decide(belief, cop_pose, n_questions=n_questions)
+        except ValueError as err:
+            log.debug("hierarchical policy cannot decide (%s): greedy step", err)
+            return self.fallback.decide(belief, cop_pose, n_questions)
         qs = tuple(
             QuestionSpec(q.statement.relation, q.statement.reference, q.statement.kind,
                          str(q.text), float(q.value))
             for q in d.questions
         )
-        goal = (float(d.waypoint_xy[0]), float(d.waypoint_xy[1]))
-        path = tuple((float(x), float(y)) for x, y in d.path_xy)
-        if path and path[-1] == goal:
-            path = path[:-1]
-        if path and cop_pose is not None and path[0] == (cop_pose[0], cop_pose[1]):
-            path = path[1:]
-        return Plan(str(d.search_room), goal, path, qs)
+        pts = [(float(x), float(y)) for x, y in d.path_xy]
+        return Plan(str(d.search_room), pts[-1], tuple(pts[:-1]), qs)
 
 
-def _hierarchical(world: Map, policy_dir: Path | None) -> Planner | None:
-    if importlib.util.find_spec("policies.hierarchy") is None:
+def policy_path(world: Map, data_dir: Path) -> Path:
+    """Where ``cnr solve`` caches the policy of ``world`` under ``data_dir``."""
+    return data_dir / "policies" / f"{world.name}.policy.json.gz"
+
+
+def load_hierarchical(world: Map, data_dir: Path | None) -> Planner | None:
+    """The hierarchical planner from ``data_dir``'s cached policy file, or None (logged)."""
+    if data_dir is None or importlib.util.find_spec("policies.hierarchy") is None:
         return None
     if importlib.util.find_spec("cnr.solve_cli") is None:
         return None
+    path = policy_path(world, data_dir)
+    if not path.is_file():
+        return None
     try:
-        from cnr import solve_cli
+        from cnr.solve_cli import load_policy_set
 
-        policy_set = solve_cli.load_policy_set(world, policy_dir)  # type: ignore[attr-defined]
-        from policies import hierarchy
-
-        policy = hierarchy.HierarchicalPolicy(world, policy_set)  # type: ignore[attr-defined]
-    except Exception as err:  # no solved policy on disk, or an API that moved: fall back
+        policy = load_policy_set(path, world).hierarchy(world)
+    except Exception as err:  # stale or unreadable policy file: fall back, and say so
         log.warning("hierarchical policy unavailable for %s (%s); using the fallback planner",
                     world.name, err)
         return None
-    return HierarchicalPlanner(policy)
+    return HierarchicalPlanner(world, policy)
 
 
-def make_planner(world: Map, policy_dir: Path | None = None) -> Planner:
+def make_planner(world: Map, data_dir: Path | None = None) -> Planner:
     """The hierarchical policy if it and a solved policy for ``world`` are available, else the
     fallback planner."""
-    return _hierarchical(world, policy_dir) or FallbackPlanner(world)
+    return load_hierarchical(world, data_dir) or FallbackPlanner(world)

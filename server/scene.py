@@ -14,8 +14,7 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
-import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -23,8 +22,8 @@ import viser
 from matplotlib.colors import to_rgb
 from numpy.typing import ArrayLike, NDArray
 
-from policies.map_model import Map
-from server.heatmap import Bounds, as_rgb
+from policies.map_model import Camera, Map
+from server.heatmap import BeliefThrottle, Bounds, as_picture
 
 WALL_HEIGHT_M = 1.0  # low walls: the operator looks into rooms from above at an angle
 WALL_THICKNESS_M = 0.08
@@ -93,71 +92,30 @@ def wall_mesh(
     return np.vstack(verts).astype(np.float32), np.vstack(faces).astype(np.uint32)
 
 
+def camera_sector(cam: Camera, halfplanes: tuple[NDArray[np.float64], NDArray[np.float64]],
+                  n_rays: int = 13) -> NDArray[np.float64]:
+    """The camera's floor coverage: its position then ``n_rays`` ray ends, each ray stopped
+    at ``range_m`` or where it leaves its (convex) room, whichever is nearer.
+
+    Exit of ``p + t d`` from ``{x: n_f . x + o_f < 0}``: ``t = min_{n_f . d > 0}
+    -(n_f . p + o_f) / (n_f . d)``.
+    """
+    normals, offsets = halfplanes
+    p = np.asarray(cam.position_xy, dtype=float)
+    angles = np.linspace(cam.heading_rad - cam.fov_rad / 2, cam.heading_rad + cam.fov_rad / 2,
+                         n_rays)
+    dirs = np.column_stack([np.cos(angles), np.sin(angles)])
+    rate = dirs @ normals.T  # (R, F): how fast each ray approaches each face
+    slack = -(normals @ p + offsets)  # (F,): distance to each face, >= 0 inside
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_face = np.where(rate > 1e-12, np.maximum(slack, 0.0) / rate, np.inf)
+    reach = np.minimum(cam.range_m, t_face.min(axis=1))
+    return np.vstack([p, p + dirs * reach[:, None]])
+
+
 def _rgb255(color: str) -> tuple[int, int, int]:
     r, g, b = to_rgb(color)
     return (round(r * 255), round(g * 255), round(b * 255))
-
-
-class BeliefThrottle:
-    """At most one send per ``period_s``, none when the content is unchanged, and the latest
-    content always sent in the end (a deferred send fires once the period has passed)."""
-
-    def __init__(self, period_s: float, send: Callable[[Any], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        if not (math.isfinite(period_s) and period_s >= 0.0):
-            raise ValueError(f"period_s must be finite and >= 0, got {period_s!r}")
-        self._period_s = period_s
-        self._send = send
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._last_send_s = -math.inf
-        self._last_key: bytes | None = None
-        self._pending: tuple[Any, bytes] | None = None
-        self._timer: threading.Timer | None = None
-        self._closed = False
-        self.sends = 0
-        self.skips = 0
-
-    def offer(self, payload: Any, key: bytes) -> str:
-        """Offer new content; returns ``"sent"``, ``"deferred"`` or ``"unchanged"``."""
-        with self._lock:
-            if self._closed:
-                raise RuntimeError("the belief throttle is closed (scene stopped)")
-            if key == self._last_key:
-                self._pending = None  # content went back to what is on screen
-                self.skips += 1
-                return "unchanged"
-            wait_s = self._last_send_s + self._period_s - self._clock()
-            if wait_s > 0.0:
-                self._pending = (payload, key)
-                if self._timer is None:
-                    self._timer = threading.Timer(wait_s, self._flush_pending)
-                    self._timer.daemon = True
-                    self._timer.start()
-                return "deferred"
-            self._send_locked(payload, key)
-            return "sent"
-
-    def _send_locked(self, payload: Any, key: bytes) -> None:
-        self._send(payload)
-        self._last_send_s = self._clock()
-        self._last_key = key
-        self.sends += 1
-
-    def _flush_pending(self) -> None:
-        with self._lock:
-            self._timer = None
-            if self._pending is not None and not self._closed:
-                payload, key = self._pending
-                self._pending = None
-                self._send_locked(payload, key)
-
-    def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            if self._timer is not None:
-                self._timer.cancel()
-                self._timer = None
 
 
 class SceneServer:
@@ -232,6 +190,11 @@ class SceneServer:
         """Belief updates dropped because nothing on screen would change."""
         return self._throttle.skips
 
+    @property
+    def belief_pending(self) -> bool:
+        """A rate-limited belief update is waiting to be sent."""
+        return self._throttle.pending
+
     def _viser(self) -> viser.ViserServer:
         if self._server is None:
             raise RuntimeError("SceneServer is not running: call start() first")
@@ -263,7 +226,7 @@ class SceneServer:
                           dimensions=(obj.size_xy[0], obj.size_xy[1], OBJECT_HEIGHT_M),
                           wxyz=yaw_wxyz(obj.orientation_rad),
                           position=(cx, cy, OBJECT_HEIGHT_M / 2.0))
-            scene.add_label(f"/map/objects/{i}/name", obj.name,
+            scene.add_label(f"/map/object_names/{i}", obj.name,
                             position=(cx, cy, OBJECT_HEIGHT_M + 0.05), anchor="bottom-center",
                             font_screen_scale=0.8)
             fx, fy = obj.front_unit_xy
@@ -279,15 +242,11 @@ class SceneServer:
             scene.add_camera_frustum(f"/map/cameras/{i}", fov=fov_v, aspect=aspect, scale=0.4,
                                      color=(60, 60, 60), wxyz=camera_wxyz(cam.heading_rad),
                                      position=(*cam.position_xy, cam.height_m))
-            scene.add_label(f"/map/cameras/{i}/name", cam.name, anchor="bottom-center",
+            scene.add_label(f"/map/camera_names/{i}", cam.name, anchor="bottom-center",
                             position=(*cam.position_xy, cam.height_m + 0.15),
                             font_screen_scale=0.7)
-            arc = np.linspace(cam.heading_rad - cam.fov_rad / 2, cam.heading_rad + cam.fov_rad / 2,
-                              13)
-            sector = np.vstack([cam.position_xy, np.column_stack(
-                [cam.position_xy[0] + cam.range_m * np.cos(arc),
-                 cam.position_xy[1] + cam.range_m * np.sin(arc)])])
-            scene.add_line_segments(f"/map/cameras/{i}/coverage",
+            sector = camera_sector(cam, w.room(cam.room).halfplanes())
+            scene.add_line_segments(f"/map/camera_coverage/{i}",
                                     polyline_segments(sector, 0.015, closed=True),
                                     (90, 90, 90), thickness=0.02)
 
@@ -295,14 +254,16 @@ class SceneServer:
 
     def update_belief(self, density: NDArray[np.generic], bounds: Bounds,
                       room_probs: Mapping[str, float] | None = None) -> str:
-        """Show a density grid ``(ny, nx)`` (row 0 at y_min; see :mod:`server.heatmap`) or an
-        RGB ``(ny, nx, 3) uint8`` image over ``bounds``, with per-room probabilities.
+        """Show a density grid ``(ny, nx)`` (row 0 at y_min) or a north-up RGB picture
+        ``(ny, nx, 3) uint8`` (see :mod:`server.heatmap`) over ``bounds``, with per-room
+        probabilities ``{room: p}`` as label text and bars.
 
         Rate-limited: returns ``"sent"``, ``"deferred"`` (the latest one is sent when the
         period has passed) or ``"unchanged"``.
         """
         self._viser()
-        rgb = np.ascontiguousarray(np.flipud(as_rgb(density, self._cmap)))  # image row 0 = north
+        # viser maps texture row 0 to the quad's -y edge: send grid order (row 0 = south).
+        rgb = np.ascontiguousarray(np.flipud(as_picture(density, self._cmap)))
         x0, y0, x1, y1 = (float(v) for v in bounds)
         if not all(math.isfinite(v) for v in (x0, y0, x1, y1)) or x1 <= x0 or y1 <= y0:
             raise ValueError(f"bounds must be finite (x_min, y_min, x_max, y_max), got {bounds!r}")
@@ -321,7 +282,7 @@ class SceneServer:
             # 1e-9 forgives round-off in probabilities that were normalised to sum to one.
             if not (math.isfinite(pf) and -1e-9 <= pf <= 1.0 + 1e-9):
                 raise ValueError(f"room_probs[{name!r}] must be in [0, 1], got {p!r}")
-            out[name] = round(min(max(pf, 0.0), 1.0), 3)  # 0.1 %: what the labels can show
+            out[name] = round(min(max(pf, 0.0), 1.0), 3)  # finer changes are invisible
         return out
 
     def _send_belief(self, payload: tuple[NDArray[np.uint8], Bounds, dict[str, float]]) -> None:

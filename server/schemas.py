@@ -7,8 +7,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.event_payloads import Condition
-
 Point = tuple[float, float]
 
 
@@ -18,7 +16,8 @@ class _Request(BaseModel):
 
 class SessionCreate(_Request):
     map: str = Field(min_length=1, max_length=64, description="a bundled map name")
-    condition: Condition = Field(description="which human channels are open")
+    condition: Literal["no_human", "push_only", "pull_only", "both"] = Field(
+        description="which human channels are open")
     robot_id: str | None = Field(None, min_length=1, max_length=64,
                                  description="the cop this session drives (default: settings)")
     rate_hz: float | None = Field(None, gt=0.0, le=50.0, description="policy loop rate [Hz]")

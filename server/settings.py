@@ -30,29 +30,33 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CNR_", env_file=None, extra="ignore")
 
     host: str = "127.0.0.1"
-    port: int = Field(8000, ge=0, le=65535)
+    port: int = Field(default=8000, ge=0, le=65535)
     data_dir: Path = Path("cnr-data")
-    db_path: Path | None = Field(None, description="SQLite file (default data_dir/cnr.sqlite)")
-    operator_tokens: str = Field("", description="comma-separated bearer tokens")
-    experimenter_tokens: str = Field("", description="comma-separated bearer tokens")
+    db_path: Path | None = Field(default=None,
+                                 description="SQLite file (default data_dir/cnr.sqlite)")
+    operator_tokens: str = Field(default="", description="comma-separated bearer tokens")
+    experimenter_tokens: str = Field(default="", description="comma-separated bearer tokens")
     site: str = "lab"
     default_robot_id: str = "cop1"
     zenoh_mode: Literal["peer", "client", "router"] = "peer"
-    zenoh_listen: str = Field("tcp/127.0.0.1:7447", description="comma-separated endpoints")
-    zenoh_connect: str = Field("", description="comma-separated endpoints (a router)")
+    zenoh_listen: str = Field(default="tcp/127.0.0.1:7447",
+                              description="comma-separated endpoints")
+    zenoh_connect: str = Field(default="", description="comma-separated endpoints (a router)")
     zenoh_user: str | None = None
-    zenoh_password: str | None = Field(None, repr=False)
+    zenoh_password: str | None = Field(default=None, repr=False)
     zenoh_usrpwd_file: Path | None = None
     zenoh_tls_root_ca: Path | None = None
     zenoh_tls_cert: Path | None = None
     zenoh_tls_key: Path | None = None
-    policy_rate_hz: float = Field(2.0, gt=0.0, le=50.0)
-    question_refresh_s: float = Field(15.0, gt=0.0)
-    max_body_bytes: int = Field(64 * 1024, ge=1024)
-    policy_dir: Path | None = Field(None, description="where solved policy files are cached")
+    policy_rate_hz: float = Field(default=2.0, gt=0.0, le=50.0)
+    question_refresh_s: float = Field(default=15.0, gt=0.0)
+    max_body_bytes: int = Field(default=64 * 1024, ge=1024)
+    policy_dir: Path | None = Field(default=None,
+                                  description="folder holding policies/<map>.policy.json.gz "
+                                  "(default data_dir)")
     web_dir: Path = REPO_ROOT / "web"
     viser_enabled: bool = False
-    viser_port: int = Field(0, ge=0, le=65535)
+    viser_port: int = Field(default=0, ge=0, le=65535)
 
     @field_validator("policy_rate_hz", "question_refresh_s")
     @classmethod

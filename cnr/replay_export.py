@@ -1,0 +1,61 @@
+"""``cnr replay`` on a session exported by ``cnr export``: re-run the fusion over its inputs.
+
+An exported live session has no ground truth, so instead of scoring against the robber's track
+the replay checks the fusion reproduces the belief the server logged at every step (its
+``belief_summary`` events), and reports the final belief.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from policies.codebook import Codebook
+from policies.fusion import fusion_step, initial_belief
+from policies.fusion_params import FusionParams
+from policies.gaussian_mixture import moments
+from policies.room_probability import exact_mass
+
+
+def is_export(path: Path) -> bool:
+    """A folder written by ``cnr export`` (it holds ``session.json``)."""
+    return path.is_dir() and (path / "session.json").is_file()
+
+
+def replay_export(path: Path) -> dict[str, Any]:
+    """Fuse every step of the export at ``path``; compare with its logged belief summaries."""
+    from server.export import read_exported_events
+    from server.session_replay import _load_world, replay_inputs_from_export
+
+    session, events = read_exported_events(path)
+    world = _load_world(str(session["map_name"]))
+    inputs = replay_inputs_from_export(path, world)
+    logged = [e["payload"] for e in events if e["kind"] == "belief_summary"]
+    params = FusionParams()
+    book = Codebook(world, params)
+    belief = initial_belief(world, params.initial_mixands)
+    step_ms: list[float] = []
+    mean_gap: list[float] = []
+    for i, step in enumerate(inputs):
+        t0 = time.perf_counter()
+        belief = fusion_step(belief, step, book).belief
+        step_ms.append((time.perf_counter() - t0) * 1e3)
+        if i < len(logged):
+            mean, _ = moments(belief)
+            mean_gap.append(float(np.hypot(*(mean - np.asarray(logged[i]["mean_xy"])))))
+    mean, cov = moments(belief)
+    return {
+        "session": session.get("id"),
+        "map": world.name,
+        "condition": session.get("condition"),
+        "steps": len(inputs),
+        "statements": sum(len(s.statements) for s in inputs),
+        "max_mean_gap_to_logged_m": max(mean_gap) if mean_gap else None,
+        "final_mean_xy": [float(mean[0]), float(mean[1])],
+        "final_cov": cov.tolist(),
+        "final_room_probs": exact_mass(belief, world),
+        "step_ms_median": float(np.median(step_ms)) if step_ms else None,
+    }

@@ -1,0 +1,100 @@
+"""``cnr serve``, ``cnr demo`` and ``cnr export``; ``cnr/cli.py`` calls :func:`register`."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+HostOpt = Annotated[str, typer.Option(help="HTTP host to bind.")]
+PortOpt = Annotated[int, typer.Option(help="HTTP port.")]
+DataOpt = Annotated[Path | None, typer.Option(
+    "--data-dir", help="Folder of the SQLite file and cached policies (CNR_DATA_DIR).")]
+ListenOpt = Annotated[str | None, typer.Option(
+    "--zenoh-listen", help="Comma-separated Zenoh listen endpoints (CNR_ZENOH_LISTEN).")]
+ConnectOpt = Annotated[str | None, typer.Option(
+    "--zenoh-connect", help="Comma-separated Zenoh router endpoints (CNR_ZENOH_CONNECT).")]
+RateOpt = Annotated[float | None, typer.Option(
+    "--rate", help="Policy loop rate [Hz] (CNR_POLICY_RATE_HZ).")]
+
+
+def _settings(host: str, port: int, data_dir: Path | None, listen: str | None,
+              connect: str | None, rate: float | None, **extra: Any) -> Any:
+    from pydantic import ValidationError
+
+    from server.settings import Settings
+
+    over: dict[str, Any] = {"host": host, "port": port, **extra}
+    for key, value in (("data_dir", data_dir), ("zenoh_listen", listen),
+                       ("zenoh_connect", connect), ("policy_rate_hz", rate)):
+        if value is not None:
+            over[key] = value
+    try:
+        return Settings(**over)
+    except ValidationError as err:
+        raise typer.BadParameter(str(err)) from None
+
+
+def serve(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = None,
+          zenoh_listen: ListenOpt = None, zenoh_connect: ConnectOpt = None,
+          rate: RateOpt = None) -> None:
+    """Run the server (settings from CNR_* variables; options override them)."""
+    import uvicorn
+
+    from server.app import create_app
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    settings = _settings(host, port, data_dir, zenoh_listen, zenoh_connect, rate)
+    if not settings.tokens():
+        typer.echo("warning: no CNR_OPERATOR_TOKENS / CNR_EXPERIMENTER_TOKENS set: the API "
+                   "will refuse every request", err=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                log_level="info", ws="auto")
+
+
+def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = None,
+         zenoh_listen: ListenOpt = None, zenoh_connect: ConnectOpt = None,
+         rate: RateOpt = None,
+         solve: Annotated[bool, typer.Option(help="Solve and cache the policies if missing.")]
+         = True) -> None:
+    """Server + simulated cop, robber and cameras on map A, one session running; prints the URL."""
+    from server.demo import run_demo
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    run_demo(_settings(host, port, data_dir or Path("cnr-demo"), zenoh_listen, zenoh_connect,
+                       rate), solve=solve)
+
+
+def export(
+    session_id: Annotated[str, typer.Argument(help="Session id.")],
+    fmt: Annotated[str, typer.Option("--format", help="jsonl, csv or parquet.")] = "jsonl",
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("export"),
+    db: Annotated[Path | None, typer.Option(help="SQLite file (default CNR_DATA_DIR's).")]
+    = None,
+) -> None:
+    """Export a session's events (session.json + events.<format>) for analysis or replay."""
+    from server.export import FORMATS, export_session
+    from server.settings import Settings
+    from server.store import EventStore, StoreError, UnknownSession
+
+    if fmt not in FORMATS:
+        raise typer.BadParameter(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    path = db or Settings().database_path
+    if not path.is_file():
+        raise typer.BadParameter(f"no database file {path}")
+    try:
+        with EventStore(path) as store:
+            paths = export_session(store, session_id, fmt, out)  # type: ignore[arg-type]
+    except (UnknownSession, StoreError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    for p in paths:
+        typer.echo(str(p))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("serve")(serve)
+    app.command("demo")(demo)
+    app.command("export")(export)

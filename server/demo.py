@@ -1,0 +1,117 @@
+"""``cnr demo``: the server, a simulated cop, robber and cameras on map A, one running session.
+
+The agents are separate processes (``cnr robot``, ``cnr camera``) with their own Zenoh
+sessions, connected to the server's loopback listener. The session starts with the policy
+cached in the data folder if there is one; otherwise with the fallback planner while ``cnr
+solve`` runs in the background (its progress bar on this terminal), and switches to the
+hierarchical policy when the solved file lands.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import secrets
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from server.event_payloads import Condition
+from server.planner import load_hierarchical, policy_path
+from server.settings import Settings, split_csv
+
+CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
+
+
+def agent_commands(settings: Settings) -> list[list[str]]:
+    """The ``cnr robot``/``cnr camera`` command lines of the demo's simulated agents."""
+    listen = split_csv(settings.zenoh_listen)
+    endpoint = (split_csv(settings.zenoh_connect) or listen or ("tcp/127.0.0.1:7447",))[0]
+    common = ["--site", settings.site, "--map", "mapA", "--connect", endpoint]
+    return [
+        [*CNR, "robot", "--role", "cop", "--id", settings.default_robot_id, *common],
+        [*CNR, "robot", "--role", "robber", "--id", "robber1", "--mode", "goal", "--seed", "3",
+         *common],
+        [*CNR, "camera", *common],
+    ]
+
+
+@contextlib.contextmanager
+def agents(settings: Settings) -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL) for cmd in agent_commands(settings)]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _solve_in_background(app: Any, settings: Settings) -> threading.Thread | None:
+    manager = app.state.manager
+    world = manager.worlds["mapA"]
+    path = policy_path(world, settings.policy_dir or settings.data_dir)
+    if path.is_file() or importlib.util.find_spec("cnr.solve_cli") is None:
+        return None
+
+    def run() -> None:
+        print(f"solving the map A policies into {path} (fallback planner until done)")
+        done = subprocess.run([*CNR, "solve", "mapA", "--out", str(path)], check=False)
+        planner = load_hierarchical(world, settings.policy_dir or settings.data_dir)
+        if done.returncode != 0 or planner is None:
+            print("solving failed: the demo keeps the fallback planner")
+            return
+        manager.set_planner(world, planner)
+        print("hierarchical policy loaded")
+
+    t = threading.Thread(target=run, name="cnr-demo-solve", daemon=True)
+    t.start()
+    return t
+
+
+def run_demo(settings: Settings, solve: bool = True) -> None:
+    """Run until Ctrl-C."""
+    import uvicorn
+
+    from server.app import create_app
+
+    operator, experimenter = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
+    cfg = settings.model_copy(update={"operator_tokens": operator,
+                                      "experimenter_tokens": experimenter})
+    app = create_app(cfg)
+    server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port,
+                                           log_level="warning"))
+    thread = threading.Thread(target=server.run, name="cnr-demo-http", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise SystemExit("the server did not start (port busy?)")
+        time.sleep(0.05)  # polling uvicorn's own flag: it has no event to wait on
+    manager = app.state.manager
+    session = manager.create("mapA", Condition.BOTH)
+    session.start()
+    if solve:
+        _solve_in_background(app, cfg)
+    base = f"http://{cfg.host}:{cfg.port}"
+    with agents(cfg):
+        print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
+        print(f"  operator:     {base}/?token={operator}&session={session.id}")
+        print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
+        print(f"  API docs:     {base}/docs   health: {base}/api/health")
+        print("Ctrl-C to stop.")
+        try:
+            while thread.is_alive():
+                thread.join(timeout=1.0)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.should_exit = True
+            thread.join(timeout=10)

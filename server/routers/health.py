@@ -1,0 +1,72 @@
+"""Health (no auth), who am I, and the maps."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request
+
+from policies.map_model import Map
+from robot_agent.wire import camera_id_for
+from server.auth import User
+from server.routers.deps import Manager
+from server.schemas import Health, MapSummary
+
+router = APIRouter(tags=["health", "maps"])
+
+
+@router.get("/health", response_model=Health)
+def health(request: Request) -> dict[str, Any]:
+    state = request.app.state
+    try:
+        state.store.last_seq("__health__")
+        database = "ok"
+    except KeyError:  # the unknown session answered: the database is readable
+        database = "ok"
+    except Exception as err:
+        database = f"error: {err}"
+    bridge = state.bridge
+    zenoh = "ok" if bridge is not None and bridge.session is not None else "down"
+    robots = [] if bridge is None else [
+        {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
+    ]
+    ok = database == "ok" and zenoh == "ok"
+    scene = state.scene
+    return {"status": "ok" if ok else "degraded", "database": database, "zenoh": zenoh,
+            "robots": robots, "viser_port": None if scene is None else int(scene.port),
+            "wire": {} if bridge is None else bridge.stats.snapshot()}
+
+
+@router.get("/whoami")
+def whoami(role: User) -> dict[str, str]:
+    return {"role": role.value}
+
+
+@router.get("/maps", response_model=list[MapSummary])
+def list_maps(_: User, manager: Manager) -> list[dict[str, str]]:
+    return [{"name": w.name, "digest": w.digest} for w in manager.worlds.values()]
+
+
+def map_json(w: Map) -> dict[str, Any]:
+    return {
+        "name": w.name, "digest": w.digest, "bounds": list(w.bounds),
+        "rooms": [{"name": r.name, "polygon": [list(p) for p in r.polygon_xy]} for r in w.rooms],
+        "doors": [{"name": d.name, "rooms": list(d.rooms), "a": list(d.a_xy), "b": list(d.b_xy)}
+                  for d in w.doors],
+        "objects": [{"name": o.name, "room": o.room, "centroid": list(o.centroid_xy),
+                     "size": list(o.size_xy), "orientation_rad": o.orientation_rad,
+                     "shape": o.shape, "color": o.color, "front": list(o.front_unit_xy)}
+                    for o in w.objects],
+        "cameras": [{"name": c.name, "id": camera_id_for(c.name), "room": c.room,
+                     "position": list(c.position_xy), "heading_rad": c.heading_rad,
+                     "fov_rad": c.fov_rad, "range_m": c.range_m} for c in w.cameras],
+        "cop_start": [w.cop_start.x_m, w.cop_start.y_m, w.cop_start.heading_rad],
+    }
+
+
+@router.get("/maps/{name}")
+def get_map(name: str, _: User, manager: Manager) -> dict[str, Any]:
+    w = manager.worlds.get(name)
+    if w is None:
+        raise HTTPException(404, f"unknown map {name!r}; known: {', '.join(manager.worlds)}")
+    return map_json(w)

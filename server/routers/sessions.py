@@ -1,0 +1,111 @@
+"""Sessions (create, list, get, start, stop), their belief, event log, export and cameras."""
+
+from __future__ import annotations
+
+import io
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, Response
+
+from robot_agent.wire import camera_id_for
+from server.auth import Experimenter, User
+from server.event_payloads import Condition
+from server.export import FORMATS, ExportFormat, export_session
+from server.routers.deps import Manager, Session
+from server.schemas import BeliefOut, CameraOut, SessionCreate, SessionOut
+from server.sessions import LiveSession
+
+router = APIRouter(prefix="/sessions", tags=["sessions"])
+
+
+def session_json(s: LiveSession) -> dict[str, Any]:
+    r = s.record
+    end = r.stopped_s if r.stopped_s is not None else time.time()
+    return {
+        "id": r.id, "map": r.map_name, "condition": r.condition.value, "status": s.status.value,
+        "created_s": r.created_s, "started_s": r.started_s, "stopped_s": r.stopped_s,
+        "robots": s.robots(), "elapsed_s": None if r.started_s is None else end - r.started_s,
+        "planner": s.planner.name,
+    }
+
+
+@router.post("", response_model=SessionOut, status_code=201)
+def create_session(body: SessionCreate, _: Experimenter, manager: Manager) -> dict[str, Any]:
+    live = manager.create(body.map, Condition(body.condition), body.robot_id, body.rate_hz)
+    return session_json(live)
+
+
+@router.get("", response_model=list[SessionOut])
+def list_sessions(_: User, manager: Manager) -> list[dict[str, Any]]:
+    return [session_json(s) for s in manager.all()]
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+def get_session(session: Session, _: User) -> dict[str, Any]:
+    return session_json(session)
+
+
+@router.post("/{session_id}/start", response_model=SessionOut)
+def start_session(session: Session, _: Experimenter) -> dict[str, Any]:
+    session.start()
+    return session_json(session)
+
+
+@router.post("/{session_id}/stop", response_model=SessionOut)
+def stop_session(session: Session, _: Experimenter) -> dict[str, Any]:
+    session.stop()
+    return session_json(session)
+
+
+@router.get("/{session_id}/belief", response_model=BeliefOut)
+def get_belief(session: Session, _: User) -> dict[str, Any]:
+    return session.belief_message()
+
+
+@router.get("/{session_id}/events")
+def get_events(session: Session, _: User,
+               since: Annotated[int, Query(ge=0, le=2**62)] = 0,
+               limit: Annotated[int, Query(ge=1, le=5000)] = 1000) -> list[dict[str, Any]]:
+    return [e.to_dict() for e in session.store.events(session.id, since_seq=since, limit=limit)]
+
+
+@router.get("/{session_id}/export")
+def export(session: Session, _: Experimenter,
+           format: Annotated[ExportFormat, Query(description=f"one of {FORMATS}")] = "jsonl",
+           ) -> Response:
+    with tempfile.TemporaryDirectory(prefix="cnr-export-") as tmp:
+        paths = export_session(session.store, session.id, format, Path(tmp))
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+            for p in paths:
+                zf.write(p, arcname=f"{session.id}/{p.name}")
+    name = f"cnr-session-{session.id}-{format}.zip"
+    return Response(buf.getvalue(), media_type="application/zip",
+                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+@router.get("/{session_id}/cameras", response_model=list[CameraOut])
+def cameras(session: Session, _: User) -> list[dict[str, Any]]:
+    bridge = session.bridge
+    out = []
+    ids: list[tuple[str, str, str | None]] = [
+        (f"cop:{session.robot_id}", f"{session.robot_id} forward camera", None)]
+    ids += [(camera_id_for(c.name), c.name, c.room) for c in session.world.cameras]
+    for cid, name, room in ids:
+        entry = None if bridge is None else bridge.frame(cid)
+        out.append({"id": cid, "name": name, "room": room,
+                    "stamp_s": None if entry is None else entry.frame.stamp_s})
+    return out
+
+
+@router.get("/{session_id}/cameras/{cam_id}/frame.jpg")
+def camera_frame(session: Session, cam_id: str, _: User) -> Response:
+    entry = None if session.bridge is None else session.bridge.frame(cam_id)
+    if entry is None:
+        raise HTTPException(404, f"no frame from camera {cam_id!r} yet")
+    return Response(entry.frame.jpeg, media_type="image/jpeg",
+                    headers={"Cache-Control": "no-store", "X-Stamp-S": repr(entry.frame.stamp_s)})

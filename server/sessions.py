@@ -1,0 +1,349 @@
+"""One live search session: its belief, policy loop, questions and the human inputs.
+
+Every change goes through the event store first and then through :class:`InputLog`, under the
+session's lock, so the log's order is the order things were fused in and a restart rebuilds the
+same belief by replaying it (:mod:`server.session_replay`). Human inputs return only after their
+event is committed; they also wake the loop so the answer is fused at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from policies.codebook import Codebook, StatementSource, make_statement
+from policies.fusion import fusion_step
+from policies.fusion_params import FusionParams
+from policies.map_model import Map
+from robot_agent import wire
+from server.belief_view import belief_view
+from server.event_payloads import Condition, EventKind
+from server.hub import Hub
+from server.planner import Plan, Planner
+from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
+from server.store import EventStore, NewEvent
+from server.store_schema import SessionRecord, SessionStatus
+from server.zenoh_bridge import ZenohBridge
+
+log = logging.getLogger(__name__)
+FINAL = (SessionStatus.STOPPED, SessionStatus.CAPTURED)
+#: Events the browser is told about (odometry and belief summaries have their own messages).
+NOTIFY = frozenset(EventKind) - {EventKind.ODOMETRY, EventKind.BELIEF_SUMMARY}
+
+
+class InputRefused(ValueError):
+    """A human input that does not fit the session (HTTP 409 or 422); ``status`` says which."""
+
+    def __init__(self, message: str, status: int = 409) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+class LiveSession:
+    def __init__(self, record: SessionRecord, world: Map, store: EventStore,
+                 bridge: ZenohBridge | None, planner: Planner, *, rate_hz: float,
+                 question_refresh_s: float, params: FusionParams | None = None,
+                 on_belief: Callable[[LiveSession, dict[str, Any]], None] | None = None) -> None:
+        self.id, self.world, self.store, self.bridge = record.id, world, store, bridge
+        self.record, self.status, self.condition = record, record.status, record.condition
+        self.robot_id = str(record.params.get("robot_id", "cop1"))
+        self.rate_hz = float(record.params.get("rate_hz") or rate_hz)
+        self.question_refresh_s, self.planner = question_refresh_s, planner
+        self.params = params or FusionParams()
+        self.codebook = Codebook(world, self.params)
+        self.hub = Hub()
+        self.on_belief = on_belief
+        self.lock = threading.RLock()
+        self._wake, self._stop = threading.Event(), threading.Event()
+        self._thread: threading.Thread | None = None
+        self._detections: list[wire.Detection] = []
+        self._det_lock = threading.Lock()
+        self._answered_s: dict[tuple[str, str], float] = {}
+        self.plan: Plan | None = None
+        self._sent_goal: tuple[float, float] | None = None
+        self.view: dict[str, Any] | None = None
+        self.view_seq, self.view_stamp_s = 0, record.created_s
+        # (scheduled, start, end) monotonic [s], odometry stamp used, waypoint stamp sent
+        self.tick_log: deque[tuple[float, float, float, float | None, float | None]] = deque(
+            maxlen=4096)
+        self.always_publish = False  # benchmarks: send the route every step
+        self.belief, self.log = replay_belief(
+            world, ((e.kind, e.payload, e.seq, e.stamp_s) for e in store.events(self.id)),
+            self.params)
+        self._refresh_view(self.store.last_seq(self.id), time.time())
+
+    # ------------------------------------------------------------------ loop
+    def start_loop(self) -> None:
+        if self._thread is None and self.status not in FINAL:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name=f"cnr-session-{self.id[:8]}",
+                                            daemon=True)
+            self._thread.start()
+
+    def stop_loop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=10.0)
+        self._thread = None
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic() + period
+        while not self._stop.is_set():
+            woke = self._wake.wait(max(0.0, next_t - time.monotonic()))
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            scheduled = time.monotonic() if woke else next_t
+            try:
+                self.tick(scheduled)
+            except Exception:  # the loop must outlive one bad step; the log says why
+                log.exception("session %s: policy step failed", self.id)
+            now = time.monotonic()
+            next_t = now + period if woke else next_t + period
+            if next_t < now - period:  # fell far behind: restart the schedule, no burst
+                next_t = now
+
+    # ------------------------------------------------------------------ one step
+    def _append(self, events: list[NewEvent]) -> list[int]:
+        """Commit ``events`` then feed them to the log, in order (caller holds the lock)."""
+        seqs = self.store.append_many(self.id, events)
+        for seq, ev in zip(seqs, events, strict=True):
+            self.log.feed(ev.kind, ev.payload, seq, ev.stamp_s)
+            if ev.kind in NOTIFY:
+                self.hub.publish({"type": "event", "seq": seq, "kind": str(ev.kind),
+                                  "stamp_s": ev.stamp_s, "payload": dict(ev.payload)})
+        return seqs
+
+    def add_detection(self, msg: wire.Detection) -> None:
+        with self._det_lock:
+            self._detections.append(msg)
+
+    def tick(self, scheduled_mono: float | None = None) -> None:
+        """Fuse what arrived, plan, ask, publish the waypoint."""
+        t0 = time.monotonic()
+        with self.lock:
+            if self.status is not SessionStatus.RUNNING:
+                return
+            now = time.time()
+            agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
+            odom = agent.odom if agent is not None else None
+            first: list[NewEvent] = []
+            if odom is not None:
+                first.append(NewEvent(EventKind.ODOMETRY, f"robot:{self.robot_id}", {
+                    "robot_id": self.robot_id, "x_m": odom.x_m, "y_m": odom.y_m,
+                    "heading_rad": odom.heading_rad}, now))
+            with self._det_lock:
+                dets, self._detections = self._detections, []
+            if dets:  # one per step is enough for the human to judge and for the viewcone
+                d = dets[-1]
+                first.append(NewEvent(EventKind.DETECTION, f"robot:{d.robot_id}", {
+                    "robot_id": d.robot_id, "x_m": d.target_x_m, "y_m": d.target_y_m,
+                    "confidence": d.confidence}, now))
+            seqs = self._append(first)
+            det_seq = seqs[-1] if dets else None
+            step = self.log.take_step()
+            self.belief = fusion_step(self.belief, step, self.codebook).belief
+            view = belief_view(self.belief, self.world)
+            plan = self.planner.decide(self.belief, step.cop_pose, MAX_OPEN_QUESTIONS)
+            second = [NewEvent(EventKind.BELIEF_SUMMARY, "server", {
+                "mean_xy": view["mean"], "cov": view["cov"], "room_probs": view["room_probs"],
+                "n_mixands": view["n_mixands"]}, now)]
+            second += self._questions_to_ask(plan, now)
+            if self.plan is None or plan.search_room != self.plan.search_room:
+                second.append(NewEvent(EventKind.WAYPOINT, "server", {
+                    "robot_id": self.robot_id, "x_m": plan.goal_xy[0], "y_m": plan.goal_xy[1],
+                    "room": plan.search_room}, now))
+            summary_seq = self._append(second)[0]
+            asked = any(e.kind is EventKind.QUESTION_ASKED for e in second)
+            self.plan = plan
+            self._set_view(view, summary_seq, now)
+        # A new route only when the goal moves: re-sending the same route from the cop's
+        # current position would send it back to door points it has already passed.
+        wp_stamp = None
+        if self.bridge is not None and (plan.goal_xy != self._sent_goal or self.always_publish):
+            self._sent_goal = plan.goal_xy
+            wp_stamp = time.time()
+            self.bridge.publish_waypoint(wire.Waypoint(
+                session_id=self.id, robot_id=self.robot_id, stamp_s=wp_stamp,
+                x_m=plan.goal_xy[0], y_m=plan.goal_xy[1], path=list(plan.path_xy)))
+        odom_stamp = odom.stamp_s if odom is not None else None
+        self.tick_log.append((scheduled_mono or t0, t0, time.monotonic(), odom_stamp, wp_stamp))
+        self._publish_belief()
+        self.hub.publish({"type": "robots", "robots": self.robots()})
+        if asked or step.statements:
+            self.hub.publish({"type": "questions", "questions": self.questions()})
+        if det_seq is not None:
+            self.hub.publish({"type": "detection", "detections": self.detections()})
+
+    def _questions_to_ask(self, plan: Plan, now: float) -> list[NewEvent]:
+        if self.condition not in (Condition.PULL_ONLY, Condition.BOTH):
+            return []
+        open_ids = self.log.open_questions
+        open_keys = {(self.log.questions[q]["relation"], self.log.questions[q]["reference"])
+                     for q in open_ids}
+        fresh = [q for q in plan.questions
+                 if (q.relation.value, q.reference) not in open_keys
+                 and now - self._answered_s.get((q.relation.value, q.reference), -1e18)
+                 > self.question_refresh_s]
+        n = MAX_OPEN_QUESTIONS - len(open_ids)
+        if n <= 0 and fresh and now - self.log.asked_s[open_ids[0]] > self.question_refresh_s:
+            n = 1  # the oldest open question has waited long enough: replace it
+        return [NewEvent(EventKind.QUESTION_ASKED, "policy", {
+            "question_id": uuid.uuid4().hex[:12], "text": q.text, "relation": q.relation.value,
+            "reference": q.reference, "kind": q.kind.value, "value": q.value}, now)
+            for q in fresh[:max(0, n)]]
+
+    # ------------------------------------------------------------------ views
+    def _refresh_view(self, seq: int, stamp_s: float) -> None:
+        self._set_view(belief_view(self.belief, self.world), seq, stamp_s)
+
+    def _set_view(self, view: dict[str, Any], seq: int, stamp_s: float) -> None:
+        self.view, self.view_seq, self.view_stamp_s = view, seq, stamp_s
+        if self.on_belief is not None:
+            self.on_belief(self, view)
+
+    def cop_pose(self) -> tuple[float, float, float] | None:
+        agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
+        if agent is None or agent.odom is None:
+            return self.log.cop_pose
+        return (agent.odom.x_m, agent.odom.y_m, agent.odom.heading_rad)
+
+    def belief_message(self) -> dict[str, Any]:
+        view = self.view or {}
+        path = [] if self.plan is None else [*self.plan.path_xy, self.plan.goal_xy]
+        return {
+            "seq": self.view_seq, "stamp_s": self.view_stamp_s,
+            **{k: v for k, v in view.items() if not k.startswith("_")},
+            "cop": self.cop_pose(), "path": [list(p) for p in path],
+            "search_room": None if self.plan is None else self.plan.search_room,
+        }
+
+    def _publish_belief(self) -> None:
+        self.hub.publish({"type": "belief", **self.belief_message()})
+
+    def robots(self) -> list[dict[str, Any]]:
+        agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
+        return [{"id": self.robot_id, "role": "cop", "alive": bool(agent and agent.alive),
+                 "pose": self.cop_pose()}]
+
+    def questions(self) -> list[dict[str, Any]]:
+        with self.lock:
+            return [{"id": q, "text": self.log.questions[q]["text"],
+                     "kind": self.log.questions[q]["kind"],
+                     "value": self.log.questions[q].get("value"),
+                     "asked_s": self.log.asked_s[q]} for q in self.log.open_questions]
+
+    def detections(self) -> list[dict[str, Any]]:
+        with self.lock:
+            return [{k: d[k] for k in ("seq", "robot_id", "x_m", "y_m", "stamp_s")}
+                    for d in list(self.log.pending_detections.values())[-20:]]
+
+    # ------------------------------------------------------------------ human inputs
+    def _check_open(self) -> None:
+        if self.status in FINAL:
+            raise InputRefused(f"session {self.id} is {self.status.value}")
+
+    def answer(self, question_id: str, answer: str, source: str) -> int:
+        with self.lock:
+            self._check_open()
+            if question_id not in self.log.questions:
+                raise InputRefused(f"question_id: no question {question_id!r} in this session",
+                                   404)
+            if question_id in self.log.answered:
+                raise InputRefused(f"question {question_id!r} is already answered")
+            seq = self._append([NewEvent(EventKind.ANSWER, source, {
+                "question_id": question_id, "answer": answer}, time.time())])[0]
+            q = self.log.questions[question_id]
+            self._answered_s[(q["relation"], q["reference"])] = time.time()
+        self._wake.set()
+        self.hub.publish({"type": "questions", "questions": self.questions()})
+        return seq
+
+    def statement(self, positive: bool, relation: str, reference: str,
+                  source: str) -> tuple[int, str]:
+        if self.condition not in (Condition.PUSH_ONLY, Condition.BOTH):
+            raise InputRefused(f"condition {self.condition.value!r} takes no pushed statements")
+        try:
+            st = make_statement(self.world, positive, relation, reference, StatementSource.PUSH)
+        except ValueError as err:
+            raise InputRefused(str(err), 422) from None
+        with self.lock:
+            self._check_open()
+            pose = self.cop_pose()
+            cop = {} if pose is None else {"cop_x_m": pose[0], "cop_y_m": pose[1],
+                                           "cop_heading_rad": pose[2]}
+            seq = self._append([NewEvent(EventKind.STATEMENT, source, {
+                "positive": st.positive, "relation": st.relation.value,
+                "reference": st.reference, "kind": st.kind.value, "text": st.text(), **cop},
+                time.time())])[0]
+        self._wake.set()
+        return seq, st.text()
+
+    def decide_detection(self, detection_seq: int, confirm: bool, source: str) -> tuple[int, bool]:
+        with self.lock:
+            self._check_open()
+            det = self.log.pending_detections.get(detection_seq)
+            if det is None:
+                raise InputRefused(f"no pending detection with seq {detection_seq}", 404)
+            now = time.time()
+            kind = EventKind.DETECTION_CONFIRMED if confirm else EventKind.DETECTION_REJECTED
+            events = [NewEvent(kind, source, {"detection_seq": detection_seq}, now)]
+            if confirm:
+                events.append(NewEvent(EventKind.CAPTURE, "server", {
+                    "robot_id": det["robot_id"], "x_m": det["x_m"], "y_m": det["y_m"],
+                    "detection_seq": detection_seq}, now))
+            seq = self._append(events)[0]
+            if confirm:
+                self._set_status(SessionStatus.CAPTURED, now)
+        if confirm:
+            self._stop.set()
+            self._wake.set()
+        self.hub.publish({"type": "detection", "detections": self.detections()})
+        return seq, confirm
+
+    # ------------------------------------------------------------------ status
+    def _set_status(self, status: SessionStatus, now: float) -> None:
+        self.record = self.store.set_status(self.id, status, now)
+        self.status = self.record.status
+        self.hub.publish({"type": "status", "status": self.status.value,
+                          "started_s": self.record.started_s, "stopped_s": self.record.stopped_s})
+
+    def start(self) -> None:
+        with self.lock:
+            if self.status is SessionStatus.CREATED:
+                now = time.time()
+                self._set_status(SessionStatus.RUNNING, now)
+                self._append([NewEvent(EventKind.SESSION_STARTED, "experimenter", {}, now)])
+            elif self.status in FINAL:
+                raise InputRefused(f"session {self.id} is {self.status.value}")
+        self.start_loop()
+
+    def stop(self, reason: str = "stopped by the experimenter") -> None:
+        with self.lock:
+            if self.status not in FINAL:
+                now = time.time()
+                self._set_status(SessionStatus.STOPPED, now)
+                self._append([NewEvent(EventKind.SESSION_STOPPED, "experimenter",
+                                       {"reason": reason}, now)])
+        self.stop_loop()
+
+    def presence(self, alive: bool) -> None:
+        """The cop's liveliness changed: pause the plan while it is lost, resume on return."""
+        with self.lock:
+            now = time.time()
+            payload = {"robot_id": self.robot_id}
+            if not alive and self.status is SessionStatus.RUNNING:
+                self._append([NewEvent(EventKind.ROBOT_LOST, "zenoh", payload, now)])
+                self._set_status(SessionStatus.PAUSED, now)
+            elif alive and self.status is SessionStatus.PAUSED:
+                self._append([NewEvent(EventKind.ROBOT_RETURNED, "zenoh", payload, now)])
+                self._sent_goal = None  # a restarted robot has forgotten its route
+                self._set_status(SessionStatus.RUNNING, now)
+        self.hub.publish({"type": "robots", "robots": self.robots()})
