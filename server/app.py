@@ -1,10 +1,15 @@
 """The FastAPI app factory. Nothing is opened at import: the lifespan opens the SQLite store,
-the Zenoh session, the session manager (which rebuilds unfinished sessions from their events)
-and, when enabled and available, the viser scene; and closes them in reverse order."""
+the Zenoh session, when enabled the two viser scenes, and the session manager (which rebuilds
+unfinished sessions from their events); and closes them in reverse order.
+
+The scenes listen on loopback only (viser has no authentication) and are reached through
+:class:`server.scene_proxy.ViserProxy`: ``/viser/`` for any valid token (operators and
+experimenters), ``/viser-exp/`` for experimenters only, the latter drawing the robber's truth.
+"""
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -15,7 +20,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from server.auth import Role, role_of
 from server.manager import SessionManager, load_worlds
+from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
 from server.settings import Settings
 from server.store import EventStore
@@ -53,15 +60,45 @@ def _clean_errors(errors: list[Any]) -> list[dict[str, Any]]:
              "type": str(e.get("type", ""))} for e in errors]
 
 
-def _open_scene(settings: Settings, worlds: dict[str, Any]) -> Any:
-    if not settings.viser_enabled or importlib.util.find_spec("server.scene") is None:
-        return None
-    from server import scene as scene_mod
+#: Where the scenes are served (advertised by /api/health) and the app.state attribute of each.
+SCENE_PATHS = {"operator": "/viser/", "experimenter": "/viser-exp/"}
+_SCENE_STATE = {"operator": "scene", "experimenter": "scene_exp"}
 
-    world = worlds["mapA"]
-    scene = scene_mod.SceneServer(world, host=settings.host, port=settings.viser_port)
-    scene.start()
-    return scene
+
+def _open_scenes(settings: Settings, worlds: dict[str, Any]) -> dict[str, Any]:
+    """The operator's scene (never any truth) and the experimenter's (``show_truth``)."""
+    from server.scene import SceneServer  # viser loads only when the scenes are wanted
+
+    world = worlds.get(settings.viser_map)
+    if world is None:
+        raise ValueError(f"viser_map: unknown map {settings.viser_map!r}; known: "
+                         f"{', '.join(sorted(worlds))}")
+    scenes: dict[str, Any] = {}
+    try:
+        for role, port, truth in (("operator", settings.viser_port, False),
+                                  ("experimenter", settings.viser_exp_port, True)):
+            scenes[role] = SceneServer(world, host=settings.viser_host, port=port,
+                                       show_truth=truth).start()
+    except BaseException:
+        for sc in scenes.values():
+            sc.stop()
+        raise
+    return scenes
+
+
+def _mount_scenes(app: FastAPI) -> None:
+    """Proxies for both scenes; the upstream port is read per request (bound in the lifespan;
+    port 0 before that, which fails as 502)."""
+
+    def port_of(role: str) -> int:
+        scene = getattr(app.state, _SCENE_STATE[role], None)
+        return 0 if scene is None else int(scene.port)
+
+    checks = {"operator": lambda t: role_of(app.state.tokens, t) is not None,
+              "experimenter": lambda t: role_of(app.state.tokens, t) is Role.EXPERIMENTER}
+    for role, path in SCENE_PATHS.items():
+        mount_viser_proxy(app, ViserProxy(functools.partial(port_of, role), checks[role],
+                                          prefix=path.rstrip("/")))
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -74,18 +111,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         cfg.database_path.parent.mkdir(parents=True, exist_ok=True)
         store = EventStore(cfg.database_path)
         bridge = ZenohBridge(zenoh_settings, cfg.site)
-        scene = None
+        scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
         try:
             bridge.start()
             worlds = load_worlds()
-            scene = _open_scene(cfg, worlds)
+            if cfg.viser_enabled:
+                scenes = _open_scenes(cfg, worlds)
+            for role, attr in _SCENE_STATE.items():
+                setattr(app.state, attr, scenes.get(role))
+            app.state.scene_paths = dict(SCENE_PATHS) if scenes else None
             manager = SessionManager(
                 store, bridge, worlds, rate_hz=cfg.policy_rate_hz,
                 question_refresh_s=cfg.question_refresh_s,
                 default_robot_id=cfg.default_robot_id,
-                policy_dir=cfg.policy_dir or cfg.data_dir, scene=scene)
-            app.state.store, app.state.bridge, app.state.scene = store, bridge, scene
+                policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()))
+            app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
             restored = manager.restore()
             log.info("cnr server: %d session(s) restored from %s", restored, cfg.database_path)
@@ -93,8 +134,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if manager is not None:
                 manager.close()
-            if scene is not None:
-                scene.stop()
+            for attr in _SCENE_STATE.values():
+                setattr(app.state, attr, None)
+            app.state.scene_paths = None
+            for sc in scenes.values():
+                sc.stop()
             bridge.close()
             store.close()
 
@@ -124,6 +168,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, sessions, inputs, ws):
         app.include_router(module.router, prefix="/api")
     app.add_middleware(BodyLimit, max_bytes=cfg.max_body_bytes)
+    if cfg.viser_enabled:
+        _mount_scenes(app)  # before the panel's catch-all "/" mount
     if (cfg.web_dir / "index.html").is_file():
         from fastapi.staticfiles import StaticFiles
 

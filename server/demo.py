@@ -105,6 +105,9 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
         print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
         print(f"  operator:     {base}/?token={operator}&session={session.id}")
         print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
+        if cfg.viser_enabled:
+            print(f"  3-D scene:    {base}/viser/?token={operator}")
+            print(f"  with truth:   {base}/viser-exp/?token={experimenter}")
         print(f"  API docs:     {base}/docs   health: {base}/api/health")
         print("Ctrl-C to stop.")
         try:

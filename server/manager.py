@@ -1,16 +1,21 @@
-"""All sessions of one server: creation, lookup, restore after a restart, Zenoh routing."""
+"""All sessions of one server: creation, lookup, restore after a restart, Zenoh routing, and
+feeding the 3-D scenes."""
 
 from __future__ import annotations
 
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from maps import BUNDLED, bundled_map_path
 from policies.map_loader import load_map
 from policies.map_model import Map
+from policies.observation_models import clipped, viewcone_polygon
 from robot_agent import wire
 from server.event_payloads import Condition
 from server.planner import Planner, make_planner
@@ -20,6 +25,9 @@ from server.store_schema import SessionStatus, UnknownSession
 from server.zenoh_bridge import ZenohBridge
 
 log = logging.getLogger(__name__)
+#: The experimenter's scene redraws the robber's truth at most this often (robbers publish at
+#: 10 Hz; every redraw resends the whole track to the browser).
+TRUTH_PERIOD_S = 0.2
 
 
 def load_worlds() -> dict[str, Map]:
@@ -27,19 +35,36 @@ def load_worlds() -> dict[str, Map]:
 
 
 class SessionManager:
+    """Owns the live sessions; feeds ``scenes`` (:class:`server.scene.SceneServer`, all of one
+    map) with the belief, room probabilities, cop pose, viewcone and plan of one session.
+
+    Only one session drives the scenes at a time: the most recently started session of the
+    scenes' map that is running now (:meth:`scene_driver`); the others' steps leave them alone.
+    The robber's truth from the Zenoh bridge goes only to scenes built with ``show_truth``
+    (the experimenter's); the operator's scene is never handed it.
+    """
+
     def __init__(self, store: EventStore, bridge: ZenohBridge | None, worlds: dict[str, Map], *,
                  rate_hz: float = 2.0, question_refresh_s: float = 15.0,
                  default_robot_id: str = "cop1", policy_dir: Path | None = None,
-                 scene: Any = None) -> None:
+                 scenes: Sequence[Any] = ()) -> None:
         self.store, self.bridge, self.worlds = store, bridge, worlds
         self.rate_hz, self.question_refresh_s = rate_hz, question_refresh_s
-        self.default_robot_id, self.policy_dir, self.scene = default_robot_id, policy_dir, scene
+        self.default_robot_id, self.policy_dir = default_robot_id, policy_dir
+        self.scenes = tuple(scenes)
+        if len({sc.world.name for sc in self.scenes}) > 1:
+            raise ValueError(f"scenes: all must show one map, got "
+                             f"{sorted({sc.world.name for sc in self.scenes})}")
         self._lock = threading.Lock()
         self._live: dict[str, LiveSession] = {}
         self._planners: dict[str, Planner] = {}
+        self._truth_due_s = 0.0
+        self._closed = False
         if bridge is not None:
             bridge.on_presence(self._on_presence)
             bridge.on_detection(self._on_detection)
+            if any(sc.show_truth for sc in self.scenes):
+                bridge.on_truth(self._on_truth)
 
     def planner(self, world: Map) -> Planner:
         with self._lock:
@@ -71,7 +96,7 @@ class SessionManager:
             log.warning("session %s: map %s changed since it was created", rec.id, rec.map_name)
         return LiveSession(rec, world, self.store, self.bridge, self.planner(world),
                            rate_hz=self.rate_hz, question_refresh_s=self.question_refresh_s,
-                           on_belief=self._on_belief if self.scene is not None else None)
+                           on_belief=self._on_belief if self.scenes else None)
 
     def restore(self) -> int:
         """Rebuild every unfinished session from its events; restart the running ones."""
@@ -124,22 +149,58 @@ class SessionManager:
         for s in self._sessions_of(msg.robot_id):
             s.add_detection(msg)
 
+    # ------------------------------------------------------------------ 3-D scenes
+    def scene_driver(self) -> LiveSession | None:
+        """The session the scenes show: of the scenes' map, running, started last."""
+        if not self.scenes:
+            return None
+        name = self.scenes[0].world.name
+        with self._lock:
+            running = [s for s in self._live.values() if s.world.name == name
+                       and s.status is SessionStatus.RUNNING]
+        return max(running, key=lambda s: s.record.started_s or 0.0, default=None)
+
     def _on_belief(self, session: LiveSession, view: dict[str, Any]) -> None:
-        scene = self.scene
-        if scene is None or session.world.name != scene.world.name:
+        # Runs under the session's lock, in its policy loop: quick, and never raising.
+        if self._closed or session is not self.scene_driver():
             return
         try:
-            scene.update_belief(view["_rgb"], session.world.bounds, view["room_probs"])
             plan = session.plan
             path = [] if plan is None else [*plan.path_xy, plan.goal_xy]
             pose = session.cop_pose()
+            cone = None
             if pose is not None:
-                scene.update_cop(pose, path)
+                room = session.world.room_at(pose[0], pose[1])
+                clip = None if room is None else np.asarray(
+                    session.world.room(room).polygon_xy, dtype=float)
+                # The cone the fusion assumes: the camera's wedge cut to the cop's room.
+                cone = clipped(viewcone_polygon(pose, session.params.viewcone_range_m,
+                                                session.params.viewcone_half_fov_rad), clip)
+            for scene in self.scenes:
+                scene.update_belief(view["_rgb"], tuple(view["heatmap"]["bounds"]),
+                                    view["room_probs"])
+                if pose is not None:
+                    scene.update_cop(pose, path, cone)
         except Exception:  # the 3-D view is optional: never let it stop the policy loop
             log.exception("scene update failed")
 
+    def _on_truth(self, msg: wire.RobberTruth) -> None:
+        # On a Zenoh thread, at the robber's rate: drop redraws closer than TRUTH_PERIOD_S.
+        now = time.monotonic()
+        with self._lock:
+            if self._closed or now < self._truth_due_s:
+                return
+            self._truth_due_s = now + TRUTH_PERIOD_S
+        for scene in self.scenes:
+            if scene.show_truth:  # the operator's scene never gets the truth
+                try:
+                    scene.update_truth((msg.x_m, msg.y_m))
+                except Exception:
+                    log.exception("truth update failed")
+
     def close(self) -> None:
         with self._lock:
+            self._closed = True
             sessions = list(self._live.values())
         for s in sessions:
             s.stop_loop()

@@ -55,8 +55,16 @@ class Settings(BaseSettings):
                                   description="folder holding policies/<map>.policy.json.gz "
                                   "(default data_dir)")
     web_dir: Path = REPO_ROOT / "web"
-    viser_enabled: bool = False
-    viser_port: int = Field(default=0, ge=0, le=65535)
+    viser_enabled: bool = Field(
+        default=True, description="serve the 3-D scenes at /viser/ (operators) and /viser-exp/ "
+        "(experimenters, with the robber's true pose), for `cnr serve` and `cnr demo` alike")
+    viser_map: str = Field(default="mapA", description="the map the 3-D scenes show")
+    # viser has no authentication: it must stay on loopback, reached through the proxy only.
+    viser_host: str = "127.0.0.1"
+    viser_port: int = Field(default=0, ge=0, le=65535,
+                            description="operator scene's loopback port (0: any free one)")
+    viser_exp_port: int = Field(default=0, ge=0, le=65535,
+                                description="experimenter scene's loopback port (0: any free one)")
 
     @field_validator("policy_rate_hz", "question_refresh_s")
     @classmethod

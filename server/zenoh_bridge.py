@@ -24,6 +24,7 @@ from robot_agent.zenoh_config import ZenohSettings
 log = logging.getLogger(__name__)
 PresenceListener = Callable[[str, str, bool], None]  # (kind, id, alive)
 DetectionListener = Callable[[wire.Detection], None]
+TruthListener = Callable[[wire.RobberTruth], None]
 
 
 @dataclass
@@ -57,6 +58,7 @@ class ZenohBridge:
         self._presence: list[PresenceListener] = []
         self._detection: list[DetectionListener] = []
         self._odom_listeners: list[Callable[[wire.Odometry], None]] = []
+        self._truth_listeners: list[TruthListener] = []
         self.error: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -94,6 +96,10 @@ class ZenohBridge:
 
     def on_odometry(self, fn: Callable[[wire.Odometry], None]) -> None:
         self._odom_listeners.append(fn)
+
+    def on_truth(self, fn: TruthListener) -> None:
+        """Call ``fn`` with every robber truth message (experimenters' views only)."""
+        self._truth_listeners.append(fn)
 
     # ------------------------------------------------------------------ callbacks
     def _agent(self, kind: str, ident: str) -> AgentState:
@@ -146,7 +152,9 @@ class ZenohBridge:
         elif isinstance(msg, wire.RobberTruth):
             with self._lock:
                 self._agent("robot", msg.robot_id).role = "robber"
-                self._truth[msg.robot_id] = msg
+                self._truth[msg.robot_id] = msg  # the latest per robber of this site
+            for on_truth in self._truth_listeners:
+                on_truth(msg)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:

@@ -15,7 +15,14 @@ from server.schemas import Health, MapSummary
 router = APIRouter(tags=["health", "maps"])
 
 
-@router.get("/health", response_model=Health)
+class HealthOut(Health):
+    """Health plus where the 3-D scenes are served (paths behind the token check; their raw
+    loopback ports bypass it and are never advertised, so ``viser_port`` stays null)."""
+
+    viser: dict[str, str] | None = None
+
+
+@router.get("/health", response_model=HealthOut)
 def health(request: Request) -> dict[str, Any]:
     state = request.app.state
     try:
@@ -31,9 +38,8 @@ def health(request: Request) -> dict[str, Any]:
         {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
     ]
     ok = database == "ok" and zenoh == "ok"
-    scene = state.scene
     return {"status": "ok" if ok else "degraded", "database": database, "zenoh": zenoh,
-            "robots": robots, "viser_port": None if scene is None else int(scene.port),
+            "robots": robots, "viser_port": None, "viser": getattr(state, "scene_paths", None),
             "wire": {} if bridge is None else bridge.stats.snapshot()}
 
 
