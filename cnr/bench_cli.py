@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -44,3 +46,82 @@ def bench_fusion(
             value = f"{value:.4g}"
         table.add_row(key, str(value))
     Console().print(table)
+
+
+def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:
+    if as_json:
+        typer.echo(json.dumps(figures, indent=2, default=str))
+        return
+    table = Table(title=title)
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key, value in figures.items():
+        if isinstance(value, float):
+            value = f"{value:.4g}"
+        text = json.dumps(value, default=str) if isinstance(value, dict) else str(value)
+        table.add_row(key, text)
+    Console().print(table)
+
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+
+
+@bench_app.command("hierarchy")
+def bench_hierarchy_cmd(
+    policies: Annotated[
+        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
+    ] = None,
+    samples: Annotated[int, typer.Option(min=1)] = 400,
+    as_json: JsonOpt = False,
+) -> None:
+    """Decision time of the hierarchical policy on map A (fusion excluded)."""
+    from cnr.solve_cli import default_policy_path, load_policy_set
+    from maps import bundled_map_path
+    from policies.hierarchy_bench import bench_hierarchy
+    from policies.map_loader import load_map
+
+    world = load_map(bundled_map_path("mapA"))
+    path = policies or default_policy_path(world)
+    if not path.exists():
+        typer.echo(f"error: no policy file at {path}; run `cnr solve maps/mapA.yaml`", err=True)
+        raise typer.Exit(2)
+    figures = bench_hierarchy(world, load_policy_set(path, world), n_samples=samples)
+    _emit("cnr bench hierarchy", figures, as_json)
+
+
+@bench_app.command("solve-scaling")
+def bench_solve_scaling_cmd(as_json: JsonOpt = False) -> None:
+    """Solve time of map A against a generated map with twice the rooms (cheap settings)."""
+    from maps import bundled_map_path
+    from policies.hierarchy_bench import bench_solve_scaling
+    from policies.map_loader import load_map
+
+    world = load_map(bundled_map_path("mapA"))
+    with Console(stderr=True).status("solving map A and its doubled copy"):
+        figures = bench_solve_scaling(world)
+    _emit("cnr bench solve-scaling", figures, as_json)
+
+
+@bench_app.command("store")
+def bench_store_cmd(as_json: JsonOpt = False) -> None:
+    """SQLite event store: durable human inputs/s, batched odometry rows/s, reads/s."""
+    import tempfile
+
+    from server.store_bench import bench_store
+
+    with tempfile.TemporaryDirectory() as tmp:
+        figures = bench_store(tmp)
+    _emit("cnr bench store", figures, as_json)
+
+
+@bench_app.command("service")
+def bench_service_cmd(
+    sessions: Annotated[list[int] | None, typer.Option(help="Session counts to run.")] = None,
+    seconds: Annotated[float, typer.Option(min=1.0)] = 20.0,
+    as_json: JsonOpt = False,
+) -> None:
+    """Odometry in -> waypoint out through Zenoh and answer -> belief on the WebSocket."""
+    from server.bench_service import run
+
+    figures = {f"sessions_{n}": run(n, seconds) for n in (sessions or [1, 10])}
+    _emit("cnr bench service", figures, as_json)

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cnr import serve_cli
+from cnr import serve_cli, solve_cli
 from cnr.bench_cli import bench_app
 from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
@@ -26,6 +26,7 @@ app.add_typer(maps_app, name="maps")
 app.add_typer(bench_app, name="bench")
 serve_cli.register(app)  # serve, demo, export
 robot_agent_cli.register(app)  # robot, camera
+solve_cli.register(app)  # solve
 
 BUNDLED_LOGS = Path(__file__).parent / "data" / "logs"
 

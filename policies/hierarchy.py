@@ -117,14 +117,16 @@ def merge_questions(
     bests come first, as the paper asks one room and one object question per step.
     """
     ranked: list[RankedQuestion] = []
-    for items, kind in ((room, "room"), (obj, "object")):
+    lists: tuple[tuple[list[tuple[Statement, str, float]], Kind], ...] = (
+        (room, "room"), (obj, "object"))
+    for items, kind in lists:
         if not items:
             continue
         vals = np.array([v for _, _, v in items])
         best, spread = float(vals.max()), float(vals.max() - vals.min())
         for st, text, v in items:
             u = (v - best) / spread if spread > 0 else 0.0
-            ranked.append(RankedQuestion(st, text, float(u), kind, float(v)))  # type: ignore[arg-type]
+            ranked.append(RankedQuestion(st, text, float(u), kind, float(v)))
     order = sorted(range(len(ranked)), key=lambda i: -ranked[i].value)  # stable: rooms first
     out: list[RankedQuestion] = []
     seen: set[Statement] = set()
@@ -277,8 +279,10 @@ class HierarchicalPolicy:
         move: Move | None = None
         if cop_room != search:
             path = waypoints(self.world, cop_xy, self.world.room(search).centroid_xy)[1:]
-            ahead = [p for p in path if math.dist(p, cop_xy) > self.params.reach_m] or path[-1:]
-            first = path.index(ahead[0])
+            # Re-planned from the cop's room at every call, so passed doors drop out; aim past
+            # the furthest point already reached (within reach_m), e.g. in a doorway.
+            reached = [i for i, p in enumerate(path) if math.dist(p, cop_xy) <= self.params.reach_m]
+            first = min(reached[-1] + 1, len(path) - 1) if reached else 0
             path_xy = tuple(path[first:])
         else:
             policy = self.room_policies[search]

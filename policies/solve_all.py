@@ -69,6 +69,11 @@ def _solve_one(
     return policy, time.perf_counter() - t0
 
 
+def _pool_job(args: tuple[Any, ...]) -> tuple[RoomPolicy, float]:
+    """``_solve_one(*args)`` in a worker (``report`` None: iterations go to the queue)."""
+    return _solve_one(*args)
+
+
 def solve_upper(
     world: Map, params: UpperParams, seed: np.random.SeedSequence, *, n_beliefs: int,
     max_iterations: int, tol: float, progress: Progress | None = None,
@@ -138,7 +143,7 @@ def solve_policies(
         results = _solve_pool(args, min(workers, len(rooms)), max_iterations, progress)
     room_policies = {r: results[r][0] for r in rooms}
     stats: dict[str, Any] = {"rooms": {}, "upper_seconds": upper_s,
-                             "upper_alphas": int(len(upper.alphas)), "workers": workers}
+                             "upper_alphas": len(upper.alphas), "workers": workers}
     for r in rooms:
         pol, secs = results[r]
         m = pol.mixands_per_alpha()
@@ -180,7 +185,7 @@ def _solve_pool(
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_set_queue,
                              initargs=(q,)) as pool:
         futures: dict[Future[tuple[RoomPolicy, float]], str] = {
-            pool.submit(_solve_one, *a, None): a[1] for a in args
+            pool.submit(_pool_job, (*a, None)): a[1] for a in args
         }
         pending = set(futures)
         while pending:

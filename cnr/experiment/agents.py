@@ -107,7 +107,8 @@ class _PointFollower:
             self.index = (self.index + 1) % len(self.goals)
             self.waited = 0
         self.waited += 1
-        return tuple(waypoints(world, here, self.goals[self.index]))
+        route = tuple(waypoints(world, here, self.goals[self.index]))
+        return trim_passed(route[1:] or route, here)  # route[0] is ``here`` itself
 
 
 class GreedyRoom:
@@ -172,6 +173,22 @@ class FixedSweep:
         return AgentDecision(path, (), room)
 
 
+def trim_passed(path: tuple[Point, ...], here: Point,
+                near_m: float = 2 * REACHED_M) -> tuple[Point, ...]:
+    """Drop leading points the cop has already passed: within ``near_m`` of ``p0`` and beyond
+    it toward ``p1``, ``(c - p0) . (p1 - p0) > 0``. A route re-planned every step from a point
+    between a door's approach point and the door otherwise starts by turning back to the
+    approach point, and the cop shuttles there and back forever."""
+    while len(path) >= 2:
+        (ax, ay), (bx, by) = path[0], path[1]
+        ahead = (here[0] - ax) * (bx - ax) + (here[1] - ay) * (by - ay)
+        if ahead > 0 and math.dist(here, path[0]) < near_m:
+            path = path[1:]
+        else:
+            break
+    return path
+
+
 class HierarchyAgent:
     """The hierarchical POMDP policy (``policies.hierarchy``); ``ask=False`` is the NeverAsk
     baseline: the same moves, no questions."""
@@ -183,12 +200,29 @@ class HierarchyAgent:
         self.name = HIERARCHY if ask else "never_ask"
 
     def decide(self, belief: GaussianMixture, cop_pose: Pose2D) -> AgentDecision:
-        d = self.policy.decide(belief, cop_pose, n_questions=self.n_questions if self.ask else 0)
+        pose = (cop_pose.x_m, cop_pose.y_m, cop_pose.heading_rad)
+        d = self.policy.decide(belief, pose, n_questions=self.n_questions if self.ask else 0)
         path = tuple((float(x), float(y)) for x, y in d.path_xy) or (
             (float(d.waypoint_xy[0]), float(d.waypoint_xy[1])),
         )
+        path = trim_passed(path, (cop_pose.x_m, cop_pose.y_m))
         questions = tuple(q.statement for q in d.questions) if self.ask else ()
         return AgentDecision(path, questions, d.search_room)
+
+
+@dataclass(frozen=True, slots=True)
+class PolicyFileLoader:
+    """Builds the HierarchicalPolicy from a solved policy file (``cnr solve``'s gzip JSON);
+    picklable, so each worker process loads it once."""
+
+    path: str
+
+    def __call__(self, world: Map) -> Any:
+        from pathlib import Path
+
+        from cnr.solve_cli import load_policy_set
+
+        return load_policy_set(Path(self.path), world).hierarchy(world)
 
 
 def make_agent(name: str, world: Map, hierarchy: Any = None) -> Agent:

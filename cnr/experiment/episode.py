@@ -76,8 +76,9 @@ class EpisodeParams:
                 raise ValueError(f"EpisodeParams.{f.name} must be >= 0, got {v!r}")
         for name in ("dt_s", "robber_speed_mps", "cop_v_max_mps", "cop_omega_max_rps",
                      "view_range_m", "view_half_fov_rad"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"EpisodeParams.{name} must be positive, got {getattr(self, name)}")
+            v = getattr(self, name)
+            if not v > 0:
+                raise ValueError(f"EpisodeParams.{name} must be positive, got {v!r}")
         if not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ValueError(f"EpisodeParams.max_steps must be an integer >= 1, "
                              f"got {self.max_steps!r}")

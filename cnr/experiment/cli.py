@@ -1,0 +1,171 @@
+"""``cnr experiment``: the simulated experiment from the command line.
+
+Register it with ``register(app)`` on the ``cnr`` Typer app.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from cnr.experiment.agents import AGENTS, BASELINES, HIERARCHY, PolicyFileLoader, room_tour
+from cnr.experiment.episode import CONDITIONS, EpisodeParams
+from policies.map_model import Map
+from policies.room_paths import waypoints
+
+#: Default number of robber start rooms (the paper used three on map A).
+N_START_ROOMS = 3
+
+
+def far_rooms(world: Map, n: int = N_START_ROOMS) -> list[str]:
+    """The ``n`` rooms whose centroids are farthest from the cop's start along the door-to-door
+    route (ties in map order); the cop's own room is never among them."""
+    start = (world.cop_start.x_m, world.cop_start.y_m)
+    here = world.room_at(*start)
+
+    def route_m(room: str) -> float:
+        pts = waypoints(world, start, world.room(room).centroid_xy)
+        return sum(((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5
+                   for a, b in itertools.pairwise(pts))
+
+    rooms = [r for r in room_tour(world, here or world.room_names()[0]) if r != here]
+    order = sorted(rooms, key=lambda r: (-route_m(r), world.room_names().index(r)))
+    return sorted(order[:n], key=world.room_names().index)
+
+
+def _split(value: str | None) -> list[str] | None:
+    return None if value is None else [v.strip() for v in value.split(",") if v.strip()]
+
+
+def _fail(console: Console, message: str) -> None:
+    console.print(f"[red]error:[/red] {message}", soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def _solve(world: Map, path: Path, workers: int, console: Console) -> None:
+    """Solve the map's policies into ``path`` with the solver's per-room progress."""
+    from cnr.solve_cli import write_policy_set
+    from policies.solve_all import UPPER_TASK, solve_policies
+
+    console.print(f"no policy file at {path}: solving the policies of {world.name!r}")
+    with Progress(TextColumn("{task.description:>16}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console) as bar:
+        tasks = {UPPER_TASK: bar.add_task("upper", total=None)}
+        for r in world.room_names():
+            tasks[r] = bar.add_task(r, total=None)
+        best: dict[str, int] = {}
+
+        def progress(task: str, done: int, total: int) -> None:
+            best[task] = max(best.get(task, 0), done)  # pool reports may come out of order
+            bar.update(tasks[task], completed=best[task], total=total)
+
+        policy_set, _ = solve_policies(world, workers=workers, progress=progress)
+    write_policy_set(path, policy_set)
+    console.print(f"wrote {path}")
+
+
+def experiment(
+    map_path: Annotated[Path, typer.Option("--map", help="Map file (or a bundled name: mapA).")],
+    out: Annotated[Path, typer.Option(help="Output folder (runs.csv, summary.json, PNGs).")],
+    seeds: Annotated[int, typer.Option(help="Seeds per (condition, start room).")] = 50,
+    workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
+    start_rooms: Annotated[str | None, typer.Option(
+        help="Comma-separated robber start rooms (default: the 3 farthest from the cop).")
+    ] = None,
+    max_steps: Annotated[int, typer.Option(help="Steps before a run counts as a miss.")] = 300,
+    policies: Annotated[Path | None, typer.Option(
+        help="Solved policy file; solved and cached there if missing "
+             "(default ./cnr-data/policies/<map>.policy.json.gz).")] = None,
+    conditions: Annotated[str, typer.Option(help="Comma-separated input conditions.")] = (
+        ",".join(CONDITIONS)),
+    baselines: Annotated[str, typer.Option(help="Comma-separated baselines ('' for none).")] = (
+        ",".join(BASELINES)),
+    policy: Annotated[str, typer.Option(
+        help=f"Agent under the conditions: {', '.join(AGENTS)}.")] = HIERARCHY,
+    robber_mode: Annotated[str, typer.Option(help="Robber motion: random or goal.")] = "random",
+    seed: Annotated[int, typer.Option(help="Entropy of every run's seed sequence.")] = 0,
+) -> None:
+    """Run the paper's four input conditions and the baselines on simulated worlds."""
+    from cnr.experiment.runner import run_experiment
+    from cnr.solve_cli import default_policy_path
+    from maps import BUNDLED, bundled_map_path
+    from policies.map_loader import MapError, load_map
+
+    console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
+    try:
+        resolved = (bundled_map_path(str(map_path))
+                    if not map_path.exists() and str(map_path) in BUNDLED else map_path)
+        world = load_map(resolved)
+    except (MapError, OSError, ValueError) as e:
+        _fail(console, f"--map {map_path}: {e}")
+        raise
+    rooms = _split(start_rooms) or far_rooms(world)
+    conds = _split(conditions) or []
+    bases = _split(baselines) or []
+    try:
+        params = EpisodeParams(max_steps=max_steps, robber_mode=robber_mode)
+    except ValueError as e:
+        _fail(console, str(e))
+        raise
+    loader = None
+    if policy == HIERARCHY or "never_ask" in bases:
+        path = policies or default_policy_path(world)
+        if not path.exists():
+            _solve(world, path, workers, console)
+        loader = PolicyFileLoader(str(path))
+        try:
+            loader(world)  # fail here, not in every worker, on a stale or broken file
+        except ValueError as e:
+            _fail(console, str(e))
+    console.print(f"map {world.name}: start rooms {rooms}, {seeds} seeds, conditions {conds}, "
+                  f"baselines {bases}, {workers} worker(s)")
+    t0 = time.perf_counter()
+    with Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("runs", total=None)
+        try:
+            result = run_experiment(
+                world, seeds, rooms, conds, bases, workers, out,
+                lambda done, total: bar.update(task, completed=done, total=total),
+                params=params, policy_loader=loader, condition_policy=policy, entropy=seed)
+        except ValueError as e:
+            _fail(console, str(e))
+            raise
+    elapsed = time.perf_counter() - t0
+    table = Table(title=f"{world.name}: steps to capture ({result.summary['ci_method']})")
+    for col in ("cell", "mean steps", "95% CI", "capture rate", "runs"):
+        table.add_column(col, justify="right")
+    for group in ("conditions", "baselines"):
+        for name, s in result.summary[group].items():
+            lo, hi = s["ci95"]
+            table.add_row(name if group == "conditions" else f"baseline {name}",
+                          f"{s['mean_steps']:.1f}", f"[{lo:.1f}, {hi:.1f}]",
+                          f"{s['capture_rate']:.2f}", str(s["runs"]))
+    Console(width=None if sys.stdout.isatty() else 120).print(table)
+    console.print(f"wrote {out}/runs.csv, summary.json and plots in {elapsed:.0f} s")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``experiment`` command to ``app``."""
+    app.command("experiment")(experiment)
+
+
+def main() -> None:  # pragma: no cover - until cnr.cli registers the command
+    app = typer.Typer(add_completion=False)
+    register(app)
+    app()

@@ -1,0 +1,211 @@
+"""The hierarchical policy (policies.hierarchy) on mapA with cheaply solved policies."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from policies.codebook import ReferenceKind, StatementSource
+from policies.gaussian_mixture import GaussianMixture
+from policies.hierarchy import Decision, HierarchicalPolicy, HierarchyParams, merge_questions
+from policies.hierarchy_bench import bench_hierarchy
+from policies.map_model import Map
+from policies.policy_store import PolicySet
+from policies.room_paths import room_path
+from policies.room_pomdp_upper import build_upper_pomdp
+from policies.room_probability import exact_mass
+from policies.solve_all import solve_policies
+
+
+@pytest.fixture(scope="module")
+def policy_set(map_a: Map) -> PolicySet:
+    # Tiny settings: these tests check the plumbing and geometry, not policy quality.
+    ps, _ = solve_policies(map_a, seed=3, n_beliefs=8, max_iterations=2, upper_n_beliefs=20,
+                           upper_max_iterations=30)
+    return ps
+
+
+@pytest.fixture(scope="module")
+def hier(map_a: Map, policy_set: PolicySet) -> HierarchicalPolicy:
+    return policy_set.hierarchy(map_a)
+
+
+def blob(xy: tuple[float, float], var_m2: float = 0.05) -> GaussianMixture:
+    return GaussianMixture(np.zeros(1), np.array([xy]), var_m2 * np.eye(2)[None])
+
+
+def check_questions(d: Decision, n: int) -> None:
+    assert len(d.questions) <= n
+    statements = [q.statement for q in d.questions]
+    assert len(set(statements)) == len(statements)
+    values = [q.value for q in d.questions]
+    assert values == sorted(values, reverse=True)
+    for q in d.questions:
+        assert q.statement.positive and q.statement.source is StatementSource.PULL
+        assert q.kind == ("room" if q.statement.kind is ReferenceKind.ROOM else "object")
+        assert -1.0 <= q.value <= 0.0  # normalised advantage
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    means=st.lists(st.tuples(st.floats(-5.0, 5.0), st.floats(-2.5, 2.5)), min_size=1,
+                   max_size=4),
+    var=st.floats(0.02, 1.0),
+    room_i=st.integers(0, 5),
+    u=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
+    heading=st.floats(-math.pi, math.pi),
+    n=st.integers(0, 5),
+)
+def test_waypoint_and_path_stay_inside_the_map(
+    map_a: Map, hier: HierarchicalPolicy, means: list[tuple[float, float]], var: float,
+    room_i: int, u: tuple[float, float], heading: float, n: int,
+) -> None:
+    k = len(means)
+    belief = GaussianMixture(np.full(k, -np.log(k)), np.array(means), np.tile(var * np.eye(2),
+                                                                             (k, 1, 1)))
+    x0, y0, x1, y1 = map_a.rooms[room_i].bounds
+    pose = (x0 + u[0] * (x1 - x0), y0 + u[1] * (y1 - y0), heading)
+    d = hier.decide(belief, pose, n)
+    assert d.waypoint_xy == d.path_xy[0]
+    for p in d.path_xy:
+        assert map_a.room_at(*p) is not None, (p, d)
+    if d.move is not None:
+        assert d.cop_room == d.search_room
+        # One step of at most step_m (0.5 m default) from the cop.
+        assert math.dist(d.waypoint_xy, pose[:2]) <= 0.5 + 1e-9
+    check_questions(d, n)
+
+
+def test_cop_in_another_room_drives_through_the_doors(map_a: Map, hier: HierarchicalPolicy
+                                                      ) -> None:
+    belief = blob(map_a.room("library").centroid_xy)
+    cop = (*map_a.room("kitchen").centroid_xy, 0.0)
+    d = hier.decide(belief, cop, 3)
+    assert d.search_room == "library" and d.cop_room == "kitchen" and d.move is None
+    assert d.path_xy[-1] == pytest.approx(map_a.room("library").centroid_xy)
+    rooms = [map_a.room_at(*p) for p in [cop[:2], *d.path_xy]]
+    visited = [r for i, r in enumerate(rooms) if i == 0 or r != rooms[i - 1]]
+    assert tuple(visited) == room_path(map_a, "kitchen", "library")
+    # Consecutive points share a room or straddle a door and cross it near its midpoint.
+    for a, b in zip([cop[:2], *d.path_xy], d.path_xy, strict=False):
+        ra, rb = map_a.room_at(*a), map_a.room_at(*b)
+        if ra != rb:
+            mid = ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2)
+            assert any(set(dr.rooms) == {ra, rb} and math.dist(mid, dr.midpoint_xy) < 1e-6
+                       for dr in map_a.doors), (a, b)
+
+
+def test_waypoint_skips_reached_points(map_a: Map, hier: HierarchicalPolicy) -> None:
+    belief = blob(map_a.room("library").centroid_xy)
+    full = hier.decide(belief, (*map_a.room("kitchen").centroid_xy, 0.0), 0).path_xy
+    # Standing 5 cm from the first waypoint (within reach_m = 0.15 m): aim at the next one.
+    near = (full[0][0] + 0.05, full[0][1], 0.0)
+    d = hier.decide(belief, near, 0)
+    assert d.waypoint_xy == full[1]
+
+
+def test_cop_in_the_search_room_follows_the_room_policy(
+    map_a: Map, hier: HierarchicalPolicy, policy_set: PolicySet
+) -> None:
+    c = map_a.room("library").centroid_xy
+    belief = blob((c[0] + 1.0, c[1]))
+    d = hier.decide(belief, (*c, 0.0), 6)
+    assert d.search_room == "library" and d.move is not None
+    # The same 4-D belief built by hand: cop N(c, 0.01 I), robber the blob.
+    means = np.array([[c[0], c[1], c[0] + 1.0, c[1]]])
+    covs = np.diag([0.01, 0.01, 0.05, 0.05])[None]
+    expected = policy_set.room_policies["library"].best_action(
+        GaussianMixture(np.zeros(1), means, covs))
+    assert d.move == expected.move
+    step = 0.5 * np.asarray(d.move.unit_xy)
+    assert d.waypoint_xy == pytest.approx((c[0] + step[0], c[1] + step[1]), abs=1e-12)
+    objects = {o.name for o in map_a.objects if o.room == "library"}
+    assert {q.statement.reference for q in d.questions if q.kind == "object"} <= objects
+    assert any(q.kind == "object" for q in d.questions)
+    check_questions(d, 6)
+
+
+def test_step_is_clipped_at_the_wall(map_a: Map, hier: HierarchicalPolicy) -> None:
+    from policies.room_pomdp import Move
+
+    x1 = map_a.room("library").bounds[2]
+    p = hier.clip_step("library", (x1 - 0.2, -1.5), Move.EAST, 0.5)
+    assert p == pytest.approx((x1 - 0.05, -1.5), abs=1e-12)  # wall_margin_m = 0.05
+    assert hier.clip_step("library", (x1 - 0.01, -1.5), Move.EAST, 0.5) == (x1 - 0.01, -1.5)
+
+
+def test_room_belief_is_the_exact_mass(map_a: Map, hier: HierarchicalPolicy) -> None:
+    belief = GaussianMixture(np.log([0.3, 0.7]), np.array([[1.0, -0.5], [-3.5, 1.0]]),
+                             np.array([0.4 * np.eye(2), 0.2 * np.eye(2)]))
+    mass = exact_mass(belief, map_a)
+    total = sum(mass.values())
+    # Same quadrature both ways, only the summation order differs.
+    np.testing.assert_allclose(hier.room_belief(belief),
+                               [mass[r] / total for r in map_a.room_names()], atol=1e-12)
+
+
+def test_merge_is_invariant_to_each_policys_scale(map_a: Map, hier: HierarchicalPolicy) -> None:
+    d = hier.decide(blob((3.0, -1.0)), (3.0, -1.5, 0.0), 10)
+    rooms = [(q.statement, q.text, q.raw_value) for q in d.questions if q.kind == "room"]
+    objs = [(q.statement, q.text, q.raw_value) for q in d.questions if q.kind == "object"]
+    scaled = [(s, t, 1e3 * v - 7.0) for s, t, v in rooms]
+    a, b = merge_questions(scaled, objs, 10), merge_questions(rooms, objs, 10)
+    assert [q.statement for q in a] == [q.statement for q in b]
+    # (v - best) / spread after an affine map: equal up to rounding of 1e3-scaled values.
+    np.testing.assert_allclose([q.value for q in a], [q.value for q in b], atol=1e-9)
+    assert merge_questions(rooms, objs, 0) == ()
+
+
+def test_bad_inputs_give_clear_errors(map_a: Map, hier: HierarchicalPolicy,
+                                      policy_set: PolicySet) -> None:
+    b2 = blob((0.0, 0.0))
+    b4 = GaussianMixture(np.zeros(1), np.zeros((1, 4)), np.eye(4)[None])
+    with pytest.raises(ValueError, match="2-D"):
+        hier.decide(b4, (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"cop_pose \(9\.0, 9\.0\) lies in no room"):
+        hier.decide(b2, (9.0, 9.0, 0.0))
+    with pytest.raises(ValueError, match="cop_pose must be finite"):
+        hier.decide(b2, (0.0, float("nan"), 0.0))
+    with pytest.raises(ValueError, match="n_questions"):
+        hier.decide(b2, (0.0, 0.0, 0.0), -1)
+    upper = build_upper_pomdp(map_a, policy_set.upper_params)
+    rooms = dict(policy_set.room_policies)
+    kitchen = rooms.pop("kitchen")
+    with pytest.raises(ValueError, match=r"missing room policies for \['kitchen'\]"):
+        HierarchicalPolicy(map_a, upper, policy_set.upper_policy, rooms)
+    with pytest.raises(ValueError, match=r"unknown room\(s\) \['pantry'\]"):
+        HierarchicalPolicy(map_a, upper, policy_set.upper_policy,
+                           {**rooms, "kitchen": kitchen, "pantry": kitchen})
+    with pytest.raises(ValueError, match=r"room_policies\['study'\] is the policy of room"):
+        HierarchicalPolicy(map_a, upper, policy_set.upper_policy, {**rooms, "kitchen": kitchen,
+                                                                    "study": kitchen})
+    bad = dataclasses.replace(kitchen, params={**kitchen.params, "room.step_m": -0.5})
+    with pytest.raises(ValueError, match=r"room\.step_m = -0\.5; need a positive step"):
+        HierarchicalPolicy(map_a, upper, policy_set.upper_policy, {**rooms, "kitchen": bad})
+    with pytest.raises(ValueError, match=r"HierarchyParams\.reach_m must be positive"):
+        HierarchyParams(reach_m=-0.1)
+    with pytest.raises(ValueError, match="room_belief"):
+        HierarchyParams(room_belief="soft")  # type: ignore[arg-type]
+    far = GaussianMixture(np.zeros(1), np.array([[50.0, 50.0]]), 0.01 * np.eye(2)[None])
+    with pytest.raises(ValueError, match="no mass inside any room"):
+        hier.decide(far, (0.0, 0.0, 0.0))
+
+
+def test_hard_assignment_option(map_a: Map, policy_set: PolicySet) -> None:
+    h = policy_set.hierarchy(map_a, HierarchyParams(room_belief="hard"))
+    # A mixand centred in the hallway, broad enough to spill into the kitchen: all its weight
+    # goes to the hallway under the paper's rule.
+    b = h.room_belief(blob((0.0, 0.25), 0.5))
+    assert b[map_a.room_names().index("hallway")] == 1.0
+
+
+def test_bench_hierarchy_times_both_branches(map_a: Map, policy_set: PolicySet) -> None:
+    out = bench_hierarchy(map_a, policy_set, n_samples=10, seed=1)
+    assert out["all"]["n"] == 10
+    assert out["in_room"]["n"] + out["path"]["n"] == 10
+    assert out["in_room"]["n"] >= 1 and out["all"]["median_ms"] > 0
