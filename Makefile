@@ -15,7 +15,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 demo: venv
-	$(BIN)/cnr replay
+	$(BIN)/cnr demo
 
 lint: venv
 	$(BIN)/ruff check .

@@ -63,7 +63,7 @@ def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = 
     from server.demo import run_demo
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    run_demo(_settings(host, port, data_dir or Path("cnr-demo"), zenoh_listen, zenoh_connect,
+    run_demo(_settings(host, port, data_dir or Path("cnr-data"), zenoh_listen, zenoh_connect,
                        rate), solve=solve)
 
 
