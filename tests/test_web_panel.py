@@ -1,0 +1,420 @@
+"""The operator panel in a real browser: Playwright drives Debian's headless Chromium against the
+real server (``server.app.create_app``, uvicorn on a free loopback port, a tmp SQLite file,
+Zenoh on loopback) with simulated robots and cameras on their own Zenoh session."""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+import shutil
+import socket
+import threading
+import time
+import zipfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+pytestmark = [pytest.mark.slow, pytest.mark.browser]
+
+app_mod = pytest.importorskip("server.app", reason="server.app not available")
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+if not Path(CHROMIUM).exists():
+    pytest.skip("Debian's chromium is not installed (apt-get install chromium)",
+                allow_module_level=True)
+
+import uvicorn  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from maps import bundled_map_path  # noqa: E402
+from policies.map_loader import load_map  # noqa: E402
+from robot_agent import wire  # noqa: E402
+from robot_agent.nodes import CameraNode, CopNode, RobberNode  # noqa: E402
+from robot_agent.zenoh_config import ZenohSettings  # noqa: E402
+from server.settings import Settings  # noqa: E402
+from server.store import EventStore  # noqa: E402
+
+OP, EXP = "op-token-1", "exp-token-1"
+SITE, COP_ID = "lab", "cop1"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+         "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync"]
+# Chromium's own lines while the server is down on purpose (the restart test only).
+RESTART_NOISE = ("WebSocket connection", "ERR_CONNECTION_REFUSED", "Failed to load resource")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, every_s: float = 0.05) -> Any:
+    """Poll ``cond`` until it returns something truthy; fail naming ``what``."""
+    end = time.monotonic() + timeout_s
+    while True:
+        got = cond()
+        if got:
+            return got
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        threading.Event().wait(every_s)  # a pause between polls, not a hope-for-the-best sleep
+
+
+class LiveServer:
+    """The real app under uvicorn on a thread; :meth:`restart` keeps port and database."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.url = f"http://127.0.0.1:{settings.port}"
+        self.server: uvicorn.Server | None = None
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> LiveServer:
+        app = app_mod.create_app(self.settings)
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.settings.port,
+                                log_level="warning", timeout_graceful_shutdown=2)
+        self.server = server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=server.run, name="cnr-test-uvicorn", daemon=True)
+        self.thread.start()
+        thread = self.thread
+        wait_for(lambda: server.started or not thread.is_alive(), 30.0, "uvicorn to start")
+        assert server.started, "uvicorn stopped during start-up (see the log above)"
+        return self
+
+    def stop(self) -> None:
+        if self.server is not None and self.thread is not None:
+            self.server.should_exit = True
+            self.thread.join(timeout=20.0)
+            assert not self.thread.is_alive(), "uvicorn did not stop within 20 s"
+        self.server = self.thread = None
+
+    def restart(self) -> None:
+        self.stop()
+        self.start()
+
+    def client(self, token: str = EXP) -> httpx.Client:
+        return httpx.Client(base_url=f"{self.url}/api", timeout=10.0,
+                            headers={"Authorization": f"Bearer {token}"})
+
+
+@dataclass
+class Stack:
+    server: LiveServer
+    db_path: Path
+    zenoh: Any
+    browser: Any
+    api: httpx.Client
+    cop: CopNode
+    sessions: list[str] = field(default_factory=list)
+
+    def new_session(self, condition: str = "both") -> str:
+        r = self.api.post("/sessions", json={"map": "mapA", "condition": condition})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        assert self.api.post(f"/sessions/{sid}/start").status_code == 200
+        self.sessions.append(sid)
+        return sid
+
+    def events(self, sid: str, kind: str) -> list[Any]:
+        with EventStore(self.db_path) as store:  # a separate connection: what is on disk
+            return store.events(sid, kinds=[kind])
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    tmp = tmp_path_factory.mktemp("cnr-web")
+    zport = free_port()
+    settings = Settings(host="127.0.0.1", port=free_port(), data_dir=tmp,
+                        db_path=tmp / "cnr.sqlite", operator_tokens=OP,
+                        experimenter_tokens=EXP, site=SITE, default_robot_id=COP_ID,
+                        zenoh_listen=f"tcp/127.0.0.1:{zport}", viser_enabled=False)
+    server = LiveServer(settings).start()
+    world = load_map(bundled_map_path("mapA"))
+    zsession = ZenohSettings.agent_default(f"tcp/127.0.0.1:{zport}").open()
+    rng = np.random.default_rng(11)
+    cop = CopNode(zsession, SITE, COP_ID, world, rng).start()
+    nodes = [cop, RobberNode(zsession, SITE, "robber1", world, rng).start(),
+             CameraNode(zsession, SITE, world).start()]
+    pw = sync_api.sync_playwright().start()
+    # launch() gives Chromium a fresh temporary profile of its own (no --user-data-dir here).
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+    api = server.client()
+    st = Stack(server, settings.database_path, zsession, browser, api, cop)
+    try:
+        wait_for(lambda: any(r["id"] == COP_ID and r["alive"]
+                             for r in api.get("/health").json()["robots"]), 20.0, "the cop")
+        yield st
+    finally:
+        api.close()
+        browser.close()
+        pw.stop()
+        for n in nodes:
+            n.stop()
+        zsession.close()
+        server.stop()
+
+
+@dataclass
+class Tab:
+    page: Any
+    errors: list[str]
+
+    def check_console(self, allowed: tuple[str, ...] = ()) -> None:
+        bad = [e for e in self.errors if not any(a in e for a in allowed)]
+        assert not bad, f"console errors: {bad}"
+
+
+@pytest.fixture
+def tab(stack: Stack) -> Iterator[Tab]:
+    ctx = stack.browser.new_context(viewport={"width": 1280, "height": 800},
+                                    base_url=stack.server.url, accept_downloads=True)
+    page = ctx.new_page()
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
+    try:
+        yield Tab(page, errors)
+    finally:
+        ctx.close()
+        for sid in stack.sessions:  # idle sessions would keep computing heatmaps for nothing
+            stack.api.post(f"/sessions/{sid}/stop")
+        stack.sessions.clear()
+
+
+def open_panel(stack: Stack, tab: Tab, sid: str) -> Any:
+    """Log in with ``?token=`` (as the demo prints) and pick the session on the index page."""
+    page = tab.page
+    page.goto(f"/?token={OP}")
+    page.locator(f'tr[data-session="{sid}"] a').click()
+    page.wait_for_url(f"**/operator.html?session={sid}")
+    page.wait_for_function("() => window.cnrPanel && window.cnrPanel.map.heatmap !== null"
+                           " && document.body.dataset.connection === 'connected'", timeout=10000)
+    return page
+
+
+def palette_distance(rgb: np.ndarray, palette: np.ndarray) -> np.ndarray:
+    """Per pixel, the RGB distance to the nearest colour of ``palette`` (k, 3)."""
+    dist, _ = cKDTree(palette.astype(float)).query(rgb.reshape(-1, 3).astype(float))
+    return np.asarray(dist).reshape(rgb.shape[:2])
+
+
+def png(data: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.int16)
+
+
+def test_login_pick_session_and_load_time(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = tab.page
+    page.goto("/")
+    page.fill("#token", "wrong-token")
+    page.click("#login button[type=submit]")
+    page.wait_for_selector("text=That token is not valid.")
+    tab.errors.clear()  # the refused whoami's 401 was the point of that step
+    page.fill("#token", OP)
+    page.click("#login button[type=submit]")
+    page.wait_for_selector(f'tr[data-session="{sid}"]')
+    assert page.text_content("#who") == "operator"
+    t0 = time.monotonic()
+    open_panel(stack, tab, sid)
+    ready_s = time.monotonic() - t0
+    nav = page.evaluate("() => performance.getEntriesByType('navigation')[0].toJSON()")
+    # The issue's budget: the panel loads in under 2 s on loopback (page load event, and the
+    # whole panel ready: first heatmap drawn and the live feed connected).
+    assert nav["loadEventEnd"] < 2000, nav
+    assert ready_s < 2.0, f"panel ready after {ready_s:.2f} s"
+    assert page.text_content("[data-status=condition]") == "both"
+    assert page.get_attribute("[data-status=status]", "data-value") == "running"
+    tab.check_console()
+
+
+def test_heatmap_and_camera_pixels(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    shot = png(page.locator("#map").screenshot())
+    heat = stack.api.get(f"/sessions/{sid}/belief").json()["heatmap"]["png_base64"]
+    palette = np.unique(png(base64.b64decode(heat)).reshape(-1, 3), axis=0)
+    # Most of the map shows the server's heatmap colours; with no heatmap drawn it is white.
+    # 30 (RGB distance) absorbs the browser's smoothing and the translucent overlays.
+    near = (palette_distance(shot, palette) < 30.0).mean()
+    assert near > 0.4, f"only {near:.3f} of the map shows heatmap colours"
+    assert len(np.unique(shot.reshape(-1, 3), axis=0)) > 200, "the map looks flat"
+    n_cams = len(load_map(bundled_map_path("mapA")).cameras) + 1  # + the cop's camera
+    page.wait_for_function(f"() => document.querySelectorAll('.cam img:not(.hidden)').length"
+                           f" >= {n_cams}", timeout=10000)
+    for img in page.locator(".cam img:not(.hidden)").all():
+        pix = png(img.screenshot())
+        # A rendered frame has walls, floor and labels: far from one flat colour.
+        assert pix.std() > 10.0, f"camera {img.get_attribute('alt')} looks blank"
+    tab.check_console()
+
+
+def test_answer_and_statement_are_stored_and_fused(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    page.wait_for_selector("ol.questions li", timeout=15000)
+    first = page.locator("ol.questions li").first
+    qid = first.get_attribute("data-qid")
+    page.keyboard.press("1")  # select the first question, then answer it from the keyboard
+    assert page.evaluate("() => document.activeElement.dataset.qid") == qid
+    page.keyboard.press("y")
+    page.wait_for_selector(f'ol.questions li[data-qid="{qid}"]', state="detached")
+    answers = stack.events(sid, "answer")
+    assert [(a.payload["question_id"], a.payload["answer"]) for a in answers] == [(qid, "yes")]
+    wait_for(lambda: stack.api.get(f"/sessions/{sid}/belief").json()["seq"] > answers[0].seq,
+             10.0, "a belief computed after the answer")
+
+    probs = stack.api.get(f"/sessions/{sid}/belief").json()["room_probs"]
+    room = min(probs, key=probs.get)  # the least likely room: the statement must lift it
+    page.select_option("select[name=relation]", "inside")
+    page.select_option("select[name=reference]", room)
+    page.click("#composer button[type=submit]")
+    page.wait_for_selector("text=Sent:")
+    sent = page.text_content(".sent") or ""
+    st = stack.events(sid, "statement")
+    assert len(st) == 1 and st[0].payload["reference"] == room and st[0].payload["positive"]
+    assert sent == f"Sent: {st[0].payload['text']}"
+
+    def lifted() -> bool:
+        b = stack.api.get(f"/sessions/{sid}/belief").json()
+        p = b["room_probs"][room]
+        return b["seq"] > st[0].seq and p > 2 * probs[room] and p > probs[room] + 0.1
+
+    # A positive "inside" statement multiplies the room's odds about six-fold (measured with
+    # the pure core: 0.06 -> 0.28 on mapA); the motion model moves a room's mass by < 0.02 per
+    # step, so doubling and +0.1 within these few steps can only come from the statement.
+    wait_for(lifted, 10.0, f"the statement to lift P({room}) from {probs[room]:.3f}")
+    page.wait_for_function(f"() => parseFloat(document.querySelector('[data-room=\"{room}\"]')"
+                           f".textContent) >= {100 * probs[room] + 10}", timeout=5000)
+    tab.check_console()
+
+
+def test_composer_offers_only_valid_statements(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    vocab = stack.api.get(f"/sessions/{sid}/vocabulary").json()
+    for relation in vocab["relations"]:
+        page.select_option("select[name=relation]", relation)
+        offered = page.eval_on_selector_all("select[name=reference] option",
+                                            "os => os.map(o => o.value)")
+        want = vocab["rooms"] if relation == "inside" else vocab["objects"] + vocab["cop"]
+        assert offered == want, relation
+    tab.check_console()
+
+
+def test_capture_confirmed(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    x_m, y_m = 2.5, -1.5
+    det = wire.Detection(robot_id=COP_ID, stamp_s=time.time(), target_x_m=x_m, target_y_m=y_m,
+                         confidence=0.9)
+    stack.zenoh.put(wire.detection_key(SITE, COP_ID), wire.encode(det))  # as the robot would
+    page.wait_for_selector("dialog.capture[open]", timeout=10000)
+    # The simulated cop may report the robber too: the dialog shows the newest pending one.
+    seq = int(page.get_attribute("dialog.capture", "data-seq") or -1)
+    shown = {d["seq"]: d for d in stack.api.get(f"/sessions/{sid}/detections").json()}[seq]
+    assert f"({shown['x_m']:.2f} m, {shown['y_m']:.2f} m)" in (
+        page.text_content("dialog.capture .what") or "")
+    page.click("dialog.capture button[data-decide=confirm]")
+    page.wait_for_selector("dialog.capture", state="hidden")
+    page.wait_for_selector("[data-status=status][data-value=captured]", timeout=10000)
+    confirmed = stack.events(sid, "detection_confirmed")
+    assert [c.payload["detection_seq"] for c in confirmed] == [seq]
+    cap = stack.events(sid, "capture")
+    assert len(cap) == 1 and cap[0].payload["detection_seq"] == seq
+    assert math.isclose(cap[0].payload["x_m"], shown["x_m"])
+    tab.check_console()
+
+
+@pytest.mark.parametrize("size", [(1024, 768), (1280, 800)])
+def test_layout_has_no_horizontal_overflow(stack: Stack, tab: Tab, size: tuple[int, int]) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    page.set_viewport_size({"width": size[0], "height": size[1]})
+    for url in ("/index.html", "/experimenter.html", f"/operator.html?session={sid}"):
+        page.goto(url)
+        page.wait_for_load_state("load")
+        page.wait_for_timeout(300)  # let the canvases take their width from the layout
+        over = page.evaluate("() => document.documentElement.scrollWidth"
+                             " - document.documentElement.clientWidth")
+        assert over <= 0, f"{url} at {size}: {over} px of horizontal overflow"
+    page.wait_for_selector("ol.questions li", timeout=15000)
+    boxes = {k: page.locator(k).bounding_box() for k in ("#map", "#questions", "#composer")}
+    assert all(boxes.values()), boxes
+    m, q = boxes["#map"], boxes["#questions"]
+    assert m["x"] + m["width"] <= q["x"], "the map and the questions overlap"
+    assert m["width"] >= 0.45 * size[0], "the map is too small to read"
+    # The answer buttons are in view without scrolling: the operator's main task.
+    yes = page.locator("ol.questions li button[data-answer=yes]").first.bounding_box()
+    assert yes and yes["y"] + yes["height"] <= size[1] and yes["x"] + yes["width"] <= size[0]
+    tab.check_console()
+
+
+def test_experimenter_creates_exports_and_plots(stack: Stack, tab: Tab) -> None:
+    page = tab.page
+    page.goto(f"/experimenter.html?token={EXP}")
+    page.wait_for_selector("#map-select option[value=mapA]", state="attached")
+    before = {s["id"] for s in stack.api.get("/sessions").json()}
+    page.select_option("#condition-select", "push_only")
+    page.click("#create button[type=submit]")
+    page.wait_for_selector("text=Created session")
+    new = [s for s in stack.api.get("/sessions").json() if s["id"] not in before]
+    assert len(new) == 1 and new[0]["condition"] == "push_only"
+    sid = new[0]["id"]
+    stack.sessions.append(sid)
+    row = page.locator(f'tr[data-session="{sid}"]')
+    wait_for(lambda: len(stack.events(sid, "belief_summary")) >= 2, 10.0, "two policy steps")
+    row.locator("button[data-act=stop]").click()
+    page.wait_for_selector(f'tr[data-session="{sid}"][data-status=stopped]')
+    with page.expect_download() as dl:
+        row.locator("button[data-act=export-jsonl]").click()
+    with zipfile.ZipFile(dl.value.path()) as zf:
+        names = zf.namelist()
+        assert names and all(n.startswith(f"{sid}/") for n in names), names
+    row.locator("button[data-act=plots]").click()
+    page.wait_for_selector("#plots-card:not(.hidden)")
+    for cid in ("#plot-rooms", "#plot-mean", "#plot-paths"):
+        pix = png(page.locator(cid).screenshot())
+        assert len(np.unique(pix.reshape(-1, 3), axis=0)) > 20, f"{cid} looks empty"
+    tab.check_console()
+
+
+def test_panel_reconnects_after_server_restart(stack: Stack, tab: Tab) -> None:
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    tab.check_console()
+    beliefs = page.evaluate("() => window.cnrPanel.beliefCount")
+    stack.server.stop()
+    page.wait_for_selector("[data-status=connection][data-state=reconnecting]", timeout=10000)
+    stack.server.start()
+    page.wait_for_selector("[data-status=connection][data-state=connected]", timeout=20000)
+    # Back by itself, with fresh data: the resync after the reconnect fetched the belief again.
+    page.wait_for_function(f"() => window.cnrPanel.beliefCount > {beliefs}", timeout=10000)
+    assert page.get_attribute("[data-status=status]", "data-value") in ("running", "paused")
+    tab.check_console(allowed=RESTART_NOISE)
+
+
+def test_lost_robot_is_shown(stack: Stack, tab: Tab) -> None:
+    # After the restart test too: the cop's Zenoh session must have found the new server.
+    wait_for(lambda: any(r["id"] == COP_ID and r["alive"]
+                         for r in stack.api.get("/health").json()["robots"]), 20.0, "the cop")
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=true]')
+    stack.cop.stop()  # its liveliness token goes: the server hears of it within milliseconds
+    try:
+        page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=false]', timeout=10000)
+        assert "lost" in (page.text_content(f'[data-robot="{COP_ID}"]') or "")
+        page.wait_for_selector("[data-status=status][data-value=paused]", timeout=10000)
+    finally:
+        stack.cop.start()
+    page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=true]', timeout=10000)
+    tab.check_console()

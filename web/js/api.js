@@ -1,0 +1,124 @@
+// REST client: bearer token from sessionStorage, JSON in and out, errors shown to the user.
+const TOKEN_KEY = "cnr.token";
+
+export class ApiError extends Error {
+  constructor(status, message) {
+    super(message);
+    this.name = "ApiError";
+    this.status = status;
+  }
+}
+
+export function getToken() {
+  return sessionStorage.getItem(TOKEN_KEY);
+}
+
+export function setToken(token) {
+  sessionStorage.setItem(TOKEN_KEY, token);
+}
+
+export function clearToken() {
+  sessionStorage.removeItem(TOKEN_KEY);
+}
+
+/** Take `?token=` from the URL (what `cnr demo` prints), store it and drop it from the URL. */
+export function tokenFromUrl() {
+  const url = new URL(location.href);
+  const token = url.searchParams.get("token");
+  if (token) {
+    setToken(token);
+    url.searchParams.delete("token");
+    history.replaceState(null, "", url.pathname + url.search + url.hash);
+  }
+  return getToken();
+}
+
+/** No token: back to the login page, remembering where we were. */
+export function requireToken() {
+  const token = tokenFromUrl();
+  if (!token) {
+    const next = encodeURIComponent(location.pathname + location.search);
+    location.replace(`index.html?next=${next}`);
+    throw new ApiError(401, "not logged in");
+  }
+  return token;
+}
+
+function detailText(body, status) {
+  const d = body && body.detail;
+  if (typeof d === "string") return d;
+  if (Array.isArray(d)) {
+    // FastAPI validation errors: [{loc, msg}]
+    return d.map((e) => `${(e.loc || []).join(".")}: ${e.msg}`).join("; ");
+  }
+  return `HTTP ${status}`;
+}
+
+/**
+ * `api("/sessions")` -> parsed JSON. Options: method, body (JSON), raw (the Response).
+ * Throws ApiError(status, message); status 0 means the server could not be reached.
+ */
+export async function api(path, { method = "GET", body, raw = false } = {}) {
+  const headers = { Accept: "application/json" };
+  const token = getToken();
+  if (token) headers.Authorization = `Bearer ${token}`;
+  const init = { method, headers, cache: "no-store" };
+  if (body !== undefined) {
+    headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body);
+  }
+  let resp;
+  try {
+    resp = await fetch(`/api${path}`, init);
+  } catch {
+    throw new ApiError(0, "the server cannot be reached");
+  }
+  if (!resp.ok) {
+    let parsed = null;
+    try {
+      parsed = await resp.json();
+    } catch {
+      parsed = null;
+    }
+    throw new ApiError(resp.status, detailText(parsed, resp.status));
+  }
+  if (raw) return resp;
+  if (resp.status === 204) return null;
+  return resp.json();
+}
+
+export const sessionPath = (id, rest = "") => `/sessions/${encodeURIComponent(id)}${rest}`;
+
+/** A red toast in #errors for a few seconds (never console.error: the tests watch it). */
+export function showError(err, { timeoutMs = 8000 } = {}) {
+  let box = document.getElementById("errors");
+  if (!box) {
+    box = document.createElement("div");
+    box.id = "errors";
+    document.body.append(box);
+  }
+  box.setAttribute("role", "alert");
+  const msg = err instanceof Error ? err.message : String(err);
+  // The same message twice in a row: keep one toast.
+  if (box.lastElementChild && box.lastElementChild.textContent === msg) return;
+  const toast = document.createElement("div");
+  toast.className = "toast";
+  toast.textContent = msg;
+  box.append(toast);
+  while (box.children.length > 4) box.firstElementChild.remove();
+  setTimeout(() => toast.remove(), timeoutMs);
+}
+
+/** Escape text for the few places that build HTML strings. */
+export function esc(text) {
+  return String(text).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+}
+
+export function fmtDuration(seconds) {
+  if (seconds == null || !Number.isFinite(seconds)) return "--:--";
+  const s = Math.max(0, Math.floor(seconds));
+  const h = Math.floor(s / 3600);
+  const mm = String(Math.floor((s % 3600) / 60)).padStart(2, "0");
+  const ss = String(s % 60).padStart(2, "0");
+  return h > 0 ? `${h}:${mm}:${ss}` : `${mm}:${ss}`;
+}

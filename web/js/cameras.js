@@ -1,0 +1,121 @@
+// Camera grid: the cop's camera and every security camera, refreshed about twice a second.
+// Frames need the bearer header, so they are fetched as blobs and shown via object URLs.
+import { api, esc, getToken, sessionPath } from "./api.js";
+
+export class CameraGrid {
+  constructor(root, sessionId, { frameIntervalMs = 500, listIntervalMs = 2000 } = {}) {
+    this.root = root;
+    this.sessionId = sessionId;
+    this.frameIntervalMs = frameIntervalMs;
+    this.listIntervalMs = listIntervalMs;
+    this.tiles = new Map(); // id -> {cam, fig, img, age, url, busy, shownStamp}
+    this.timers = [];
+    this.frameCount = 0;
+  }
+
+  start() {
+    this.refreshList();
+    this.timers.push(setInterval(() => this.refreshList(), this.listIntervalMs));
+    this.timers.push(setInterval(() => this.refreshFrames(), this.frameIntervalMs));
+    return this;
+  }
+
+  stop() {
+    this.timers.forEach(clearInterval);
+    this.timers = [];
+  }
+
+  async refreshList() {
+    let cams;
+    try {
+      cams = await api(sessionPath(this.sessionId, "/cameras"));
+    } catch {
+      return; // the status bar already shows a lost server
+    }
+    this.setCameras(cams);
+  }
+
+  setCameras(cams) {
+    for (const cam of cams) {
+      let t = this.tiles.get(cam.id);
+      if (!t) {
+        const fig = document.createElement("figure");
+        fig.className = "cam";
+        fig.dataset.camId = cam.id;
+        const kind = cam.id.startsWith("cop:") ? "cop camera" : cam.room || "";
+        fig.innerHTML =
+          `<div class="noframe">waiting for a frame</div>` +
+          `<img class="hidden" alt="${esc(cam.name)}">` +
+          `<figcaption><span>${esc(cam.name)} <span class="muted">${esc(kind)}</span></span>` +
+          `<span class="age"></span></figcaption>`;
+        this.root.append(fig);
+        t = { fig, img: fig.querySelector("img"), placeholder: fig.querySelector(".noframe"),
+              age: fig.querySelector(".age"), url: null, busy: false, shownStamp: null };
+        this.tiles.set(cam.id, t);
+      }
+      t.cam = cam;
+    }
+    this.refreshAges();
+  }
+
+  refreshAges() {
+    const now = Date.now() / 1000;
+    for (const t of this.tiles.values()) {
+      const stamp = t.shownStamp;
+      if (stamp == null) {
+        t.age.textContent = t.cam.stamp_s == null ? "no frame" : "loading";
+        continue;
+      }
+      const age = Math.max(0, now - stamp);
+      t.age.textContent = age < 2 ? "live" : `${age.toFixed(0)} s old`;
+      t.fig.classList.toggle("stale", age >= 5);
+    }
+  }
+
+  refreshFrames() {
+    if (document.hidden) return;
+    for (const [id, t] of this.tiles) {
+      // Only cameras that have sent a frame: asking others would only get 404s.
+      if (t.cam.stamp_s == null || t.busy) continue;
+      this.fetchFrame(id, t);
+    }
+    this.refreshAges();
+  }
+
+  async fetchFrame(id, t) {
+    t.busy = true;
+    try {
+      const path = sessionPath(this.sessionId, `/cameras/${encodeURIComponent(id)}/frame.jpg`);
+      // The timestamp defeats any cache between us and the server.
+      const resp = await fetch(`/api${path}?t=${Date.now()}`, {
+        headers: { Authorization: `Bearer ${getToken()}` },
+        cache: "no-store",
+      });
+      if (!resp.ok) return;
+      const stamp = Number.parseFloat(resp.headers.get("X-Stamp-S") || "");
+      const blob = await resp.blob();
+      const url = URL.createObjectURL(blob);
+      const old = t.url;
+      t.url = url;
+      t.blob = blob;
+      t.img.src = url;
+      await t.img.decode().catch(() => {});
+      t.img.classList.remove("hidden");
+      t.placeholder.classList.add("hidden");
+      t.shownStamp = Number.isFinite(stamp) ? stamp : t.cam.stamp_s;
+      if (old) URL.revokeObjectURL(old);
+      this.frameCount += 1;
+      this.refreshAges();
+    } catch {
+      // Server away for a moment: keep the last frame, the next tick retries.
+    } finally {
+      t.busy = false;
+    }
+  }
+
+  /** The latest frame of the cop's camera as a Blob (for the capture dialog), or null. */
+  copFrameBlob() {
+    for (const [id, t] of this.tiles) if (id.startsWith("cop:") && t.blob) return t.blob;
+    return null;
+  }
+}

@@ -1,0 +1,159 @@
+// The experimenter's page: create and start sessions, see them all, export logs, plots.
+import { api, ApiError, esc, fmtDuration, requireToken, sessionPath, showError } from "./api.js";
+import { MapView } from "./mapview.js";
+import { lineChart, PALETTE } from "./plots.js";
+
+const $ = (sel) => document.querySelector(sel);
+const FINISHED = new Set(["stopped", "captured"]);
+const HUMAN = new Set(["answer", "statement"]);
+
+async function download(id, format) {
+  const resp = await api(sessionPath(id, `/export?format=${format}`), { raw: true });
+  const blob = await resp.blob();
+  const name = /filename="([^"]+)"/.exec(resp.headers.get("Content-Disposition") || "")?.[1]
+    || `cnr-session-${id}-${format}.zip`;
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob);
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+}
+
+async function allEvents(id) {
+  const out = [];
+  let since = 0;
+  for (let page = 0; page < 200; page += 1) {
+    const batch = await api(sessionPath(id, `/events?since=${since}&limit=5000`));
+    out.push(...batch);
+    if (batch.length < 5000) break;
+    since = batch[batch.length - 1].seq;
+  }
+  return out;
+}
+
+class ExperimenterPage {
+  constructor() {
+    this.paths = null;
+    window.cnrExperimenter = this;
+  }
+
+  async init() {
+    const who = await api("/whoami");
+    if (who.role !== "experimenter") {
+      $("main").innerHTML = `<section class="card"><p>This page is for experimenters; you are logged
+        in as ${esc(who.role)}. <a href="index.html">Back to the sessions</a>.</p></section>`;
+      return;
+    }
+    const maps = await api("/maps");
+    $("#map-select").innerHTML = maps.map((m) => `<option value="${esc(m.name)}">${esc(m.name)}</option>`).join("");
+    $("#create").addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.create(new FormData(ev.target));
+    });
+    $("#sessions").addEventListener("click", (ev) => {
+      const b = ev.target.closest("button[data-act]");
+      if (b) this.act(b.closest("tr").dataset.session, b.dataset.act, b);
+    });
+    await this.refresh();
+    setInterval(() => this.refresh(), 3000);
+  }
+
+  async create(form) {
+    try {
+      const s = await api("/sessions", { method: "POST", body: { map: form.get("map"), condition: form.get("condition") } });
+      if (form.get("start")) await api(sessionPath(s.id, "/start"), { method: "POST" });
+      $("#create-msg").textContent = `Created session ${s.id} (${s.map}, ${s.condition}).`;
+      await this.refresh();
+    } catch (err) {
+      showError(err);
+    }
+  }
+
+  async act(id, what, button) {
+    button.disabled = true;
+    try {
+      if (what === "start" || what === "stop") await api(sessionPath(id, `/${what}`), { method: "POST" });
+      else if (what.startsWith("export-")) await download(id, what.slice("export-".length));
+      else if (what === "plots") await this.plots(id);
+      await this.refresh();
+    } catch (err) {
+      showError(err);
+    } finally {
+      button.disabled = false;
+    }
+  }
+
+  async refresh() {
+    let sessions;
+    try {
+      sessions = await api("/sessions");
+    } catch (err) {
+      if (!(err instanceof ApiError && err.status === 0)) showError(err);
+      return;
+    }
+    sessions.sort((a, b) => b.created_s - a.created_s);
+    $("#sessions").innerHTML = sessions.map((s) => {
+      const done = FINISHED.has(s.status);
+      const robots = (s.robots || []).map((r) => `<span class="chip ${r.alive ? "ok" : "bad"}">${esc(r.id)}${r.alive ? "" : " lost"}</span>`).join(" ");
+      const acts = [
+        s.status === "created" ? `<button type="button" data-act="start">Start</button>` : "",
+        !done && s.status !== "created" ? `<button type="button" data-act="stop">Stop</button>` : "",
+        `<a href="operator.html?session=${encodeURIComponent(s.id)}">panel</a>`,
+        ...["jsonl", "csv", "parquet"].map((f) => `<button type="button" data-act="export-${f}">${f}</button>`),
+        `<button type="button" data-act="plots">Plots</button>`,
+      ].join(" ");
+      return `<tr data-session="${esc(s.id)}" data-status="${esc(s.status)}"><td title="${esc(s.id)}">${esc(s.id.slice(0, 8))}</td>` +
+        `<td>${esc(s.map)}</td><td>${esc(s.condition)}</td><td>${esc(s.status)}</td>` +
+        `<td>${esc(new Date(s.created_s * 1000).toLocaleString())}</td><td>${fmtDuration(s.elapsed_s)}</td>` +
+        `<td>${robots}</td><td><span class="buttons">${acts}</span></td></tr>`;
+    }).join("");
+  }
+
+  /** Belief summary (room probabilities; mean with 2-sigma) and paths, from the event log. */
+  async plots(id) {
+    const [session, events] = await Promise.all([api(sessionPath(id)), allEvents(id)]);
+    $("#plots-card").classList.remove("hidden");
+    $("#plots-id").textContent = `${id.slice(0, 8)} (${session.map}, ${session.condition}, ${session.status})`;
+    const t0 = events.length ? events[0].stamp_s : 0;
+    const summaries = events.filter((e) => e.kind === "belief_summary");
+    const rooms = summaries.length ? Object.keys(summaries[0].payload.room_probs) : [];
+    const marks = events.filter((e) => HUMAN.has(e.kind)).map((e) => ({ t: e.stamp_s - t0, color: e.kind === "answer" ? "#9467bd" : "#2ca02c" }));
+    lineChart($("#plot-rooms"), {
+      title: "Room probabilities", xLabel: "time [s]", yLabel: "P(room)", yMin: 0, yMax: 1, marks,
+      series: rooms.map((r, i) => ({ name: r, color: PALETTE[i % PALETTE.length],
+        points: summaries.map((e) => [e.stamp_s - t0, e.payload.room_probs[r] ?? 0]) })),
+    });
+    const axis = (k) => summaries.map((e) => {
+      const m = e.payload.mean_xy[k];
+      const sd = Math.sqrt(Math.max(0, e.payload.cov[k][k]));
+      return [e.stamp_s - t0, m - 2 * sd, m + 2 * sd];
+    });
+    lineChart($("#plot-mean"), {
+      title: "Belief mean ± 2σ", xLabel: "time [s]", yLabel: "position [m]", marks,
+      series: [0, 1].map((k) => ({ name: k ? "y" : "x", color: PALETTE[k],
+        points: summaries.map((e) => [e.stamp_s - t0, e.payload.mean_xy[k]]), band: axis(k) })),
+    });
+    if (!this.paths) this.paths = new MapView($("#plot-paths"));
+    this.paths.cop = null;
+    this.paths.mean = null;
+    this.paths.setMap(await api(`/maps/${encodeURIComponent(session.map)}`));
+    const cop = events.filter((e) => e.kind === "odometry").map((e) => [e.payload.x_m, e.payload.y_m]);
+    const mean = summaries.map((e) => e.payload.mean_xy);
+    const dets = events.filter((e) => e.kind === "detection").map((e) => ({ x: e.payload.x_m, y: e.payload.y_m, color: "#d00000" }));
+    const caps = events.filter((e) => e.kind === "capture").map((e) => ({ x: e.payload.x_m, y: e.payload.y_m, color: "#1d7a3a", label: "capture" }));
+    this.paths.setTrails([{ points: cop, color: "#ff9f1c" }, { points: mean, color: "#555" }], [...dets, ...caps]);
+    $("#plots-card").scrollIntoView({ behavior: "smooth", block: "start" });
+  }
+}
+
+try {
+  requireToken();
+  new ExperimenterPage().init().catch((err) => {
+    if (err instanceof ApiError && err.status === 401) location.replace("index.html?bad=1");
+    else showError(err);
+  });
+} catch {
+  // requireToken redirected
+}

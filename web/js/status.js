@@ -1,0 +1,71 @@
+// Session status bar: condition, status, elapsed time, robots (lost ones marked), connection.
+import { esc, fmtDuration } from "./api.js";
+
+const CONNECTION = {
+  connecting: ["connecting…", "warn"],
+  connected: ["live", "ok"],
+  reconnecting: ["reconnecting…", "bad"],
+  closed: ["offline", "bad"],
+  refused: ["refused", "bad"],
+};
+const STATUS_CLASS = { running: "ok", paused: "warn", created: "", stopped: "bad", captured: "ok" };
+
+export class StatusBar {
+  constructor(root) {
+    this.root = root;
+    this.el = {
+      condition: root.querySelector("[data-status=condition]"),
+      status: root.querySelector("[data-status=status]"),
+      elapsed: root.querySelector("[data-status=elapsed]"),
+      robots: root.querySelector("[data-status=robots]"),
+      connection: root.querySelector("[data-status=connection]"),
+    };
+    this.started = null; // {elapsed_s, at_ms} from the last server answer
+    this.stopped = false;
+    this.timer = setInterval(() => this.tick(), 1000);
+  }
+
+  setSession(s) {
+    this.el.condition.textContent = s.condition.replace("_", " ");
+    this.setStatus(s.status);
+    this.started = s.elapsed_s == null ? null : { elapsed_s: s.elapsed_s, at_ms: performance.now() };
+    if (s.robots) this.setRobots(s.robots);
+    this.tick();
+  }
+
+  setStatus(status) {
+    this.status = status;
+    this.stopped = status === "stopped" || status === "captured";
+    this.el.status.textContent = status;
+    this.el.status.className = `chip ${STATUS_CLASS[status] ?? ""}`;
+    this.el.status.dataset.value = status;
+  }
+
+  setRobots(robots) {
+    this.el.robots.innerHTML = robots
+      .map((r) => {
+        const cls = r.alive ? "ok" : "bad";
+        const word = r.alive ? "" : " lost";
+        return `<span class="chip ${cls}" data-robot="${esc(r.id)}" data-alive="${r.alive}">` +
+          `${esc(r.role)} ${esc(r.id)}${word}</span>`;
+      })
+      .join(" ");
+  }
+
+  setConnection(state, extra = "") {
+    const [text, cls] = CONNECTION[state] || [state, ""];
+    this.el.connection.textContent = extra ? `${text} ${extra}` : text;
+    this.el.connection.className = `chip ${cls}`;
+    this.el.connection.dataset.state = state;
+  }
+
+  tick() {
+    if (!this.started) {
+      this.el.elapsed.textContent = "not started";
+      return;
+    }
+    const live = this.status === "running" || this.status === "paused";
+    const extra = live ? (performance.now() - this.started.at_ms) / 1000 : 0;
+    this.el.elapsed.textContent = fmtDuration(this.started.elapsed_s + extra);
+  }
+}
