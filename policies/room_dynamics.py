@@ -26,10 +26,12 @@ Between rooms this is what the walls do to the real robber; within a room it is 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 from scipy.special import ndtr
 
 from policies.gaussian_mixture import FloatArray, GaussianMixture
@@ -187,6 +189,7 @@ def predict_in_rooms(
     )
 
 
+@njit(cache=True)
 def _reflect_2d(
     x: FloatArray, y: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray,
     n: FloatArray, offset: FloatArray,
@@ -203,34 +206,35 @@ def _reflect_2d(
     so ``E[v] = -E|u|``, ``Var v = E[u^2] - E|u|^2``, ``Cov(u, v) = -E[u|u|] + m E|u|``, and with
     ``tau = beta u + e`` (``beta = Cov(tau, u) / s^2``, ``e`` independent of ``u``),
     ``Cov(tau, v) = beta Cov(u, v)``; ``tau``'s own moments are unchanged. The weight stays.
+    Compiled (Numba): four calls per step on ~20 mixands, where NumPy's call overhead was
+    most of the prediction's time.
     """
-    nx, ny = n[:, 0], n[:, 1]
-    snx, sny = a * nx + b * ny, b * nx + c * ny  # S n
-    s2 = snx * nx + sny * ny
-    s = np.sqrt(s2)
-    m = x * nx + y * ny - offset
-    r = m / s
-    touch = np.flatnonzero(ndtr(r) > _OUTSIDE_TOL)  # mass beyond the wall worth moving
-    if not touch.size:
-        return
-    nx, ny, m, s, s2, r = nx[touch], ny[touch], m[touch], s[touch], s2[touch], r[touch]
-    tx, ty = -ny, nx
-    at, bt, ct = a[touch], b[touch], c[touch]
-    s_tu = (at * tx + bt * ty) * nx + (bt * tx + ct * ty) * ny  # Cov(tau, u)
-    s_tt = at * tx * tx + 2.0 * bt * tx * ty + ct * ty * ty
-    tail = 1.0 - 2.0 * ndtr(-r)
-    pdf = np.exp(-0.5 * r * r) / np.sqrt(2.0 * np.pi)
-    e_abs = m * tail + 2.0 * s * pdf
-    e_sq = m * m + s2
-    e_uabs = e_sq * tail + 2.0 * m * s * pdf
-    mean_v = -e_abs
-    var_v = np.maximum(e_sq - e_abs * e_abs, 1e-12 * s2)
-    cov_tv = s_tu / s2 * (-e_uabs + m * e_abs)
-    tau = x[touch] * tx + y[touch] * ty
-    off = offset[touch]
-    # Back to map coordinates: x = (offset + v) n + tau t.
-    x[touch] = (off + mean_v) * nx + tau * tx
-    y[touch] = (off + mean_v) * ny + tau * ty
-    a[touch] = var_v * nx * nx + 2.0 * cov_tv * nx * tx + s_tt * tx * tx
-    b[touch] = var_v * nx * ny + cov_tv * (nx * ty + ny * tx) + s_tt * tx * ty
-    c[touch] = var_v * ny * ny + 2.0 * cov_tv * ny * ty + s_tt * ty * ty
+    inv_sqrt2 = 1.0 / math.sqrt(2.0)
+    inv_sqrt2pi = 1.0 / math.sqrt(2.0 * math.pi)
+    for k in range(x.shape[0]):
+        nx, ny = n[k, 0], n[k, 1]
+        snx, sny = a[k] * nx + b[k] * ny, b[k] * nx + c[k] * ny  # S n
+        s2 = snx * nx + sny * ny
+        s = math.sqrt(s2)
+        m = x[k] * nx + y[k] * ny - offset[k]
+        r = m / s
+        if 0.5 * math.erfc(-r * inv_sqrt2) <= _OUTSIDE_TOL:  # mass beyond the wall: none
+            continue
+        tx, ty = -ny, nx
+        s_tu = (a[k] * tx + b[k] * ty) * nx + (b[k] * tx + c[k] * ty) * ny  # Cov(tau, u)
+        s_tt = a[k] * tx * tx + 2.0 * b[k] * tx * ty + c[k] * ty * ty
+        tail = 1.0 - math.erfc(r * inv_sqrt2)  # 1 - 2 Phi(-r)
+        pdf = math.exp(-0.5 * r * r) * inv_sqrt2pi
+        e_abs = m * tail + 2.0 * s * pdf
+        e_sq = m * m + s2
+        e_uabs = e_sq * tail + 2.0 * m * s * pdf
+        mean_v = -e_abs
+        var_v = max(e_sq - e_abs * e_abs, 1e-12 * s2)
+        cov_tv = s_tu / s2 * (-e_uabs + m * e_abs)
+        tau = x[k] * tx + y[k] * ty
+        # Back to map coordinates: x = (offset + v) n + tau t.
+        x[k] = (offset[k] + mean_v) * nx + tau * tx
+        y[k] = (offset[k] + mean_v) * ny + tau * ty
+        a[k] = var_v * nx * nx + 2.0 * cov_tv * nx * tx + s_tt * tx * tx
+        b[k] = var_v * nx * ny + cov_tv * (nx * ty + ny * tx) + s_tt * tx * ty
+        c[k] = var_v * ny * ny + 2.0 * cov_tv * ny * ty + s_tt * ty * ty
