@@ -14,6 +14,7 @@ from rich.table import Table
 
 from cnr import serve_cli, solve_cli
 from cnr.bench_cli import bench_app
+from cnr.experiment import cli as experiment_cli
 from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
 
@@ -27,6 +28,7 @@ app.add_typer(bench_app, name="bench")
 serve_cli.register(app)  # serve, demo, export
 robot_agent_cli.register(app)  # robot, camera
 solve_cli.register(app)  # solve
+experiment_cli.register(app)  # experiment
 
 BUNDLED_LOGS = Path(__file__).parent / "data" / "logs"
 

@@ -32,7 +32,7 @@ from policies.discrete_pomdp import DiscretePOMDP
 from policies.gaussian_mixture import FloatArray, GaussianMixture
 from policies.map_model import Map
 from policies.pbvi import AlphaPolicy, lookahead_q
-from policies.room_paths import waypoints
+from policies.room_paths import trim_passed, waypoints
 from policies.room_policy import RoomPolicy
 from policies.room_pomdp import Move, Question
 from policies.room_pomdp_upper import decode_action
@@ -279,6 +279,7 @@ class HierarchicalPolicy:
         move: Move | None = None
         if cop_room != search:
             path = waypoints(self.world, cop_xy, self.world.room(search).centroid_xy)[1:]
+            path = list(trim_passed(tuple(path), cop_xy, 2 * self.params.reach_m))
             # Re-planned from the cop's room at every call, so passed doors drop out; aim past
             # the furthest point already reached (within reach_m), e.g. in a doorway.
             reached = [i for i, p in enumerate(path) if math.dist(p, cop_xy) <= self.params.reach_m]

@@ -151,3 +151,20 @@ def waypoints(world: Map, start_xy: Point, goal_xy: Point) -> list[Point]:
             out.append(_offset_point(world, mid, n, to))
     out.append(goal)
     return out
+
+
+def trim_passed(
+    path: tuple[Point, ...], here: Point, near_m: float
+) -> tuple[Point, ...]:
+    """Drop leading points the cop has already passed: within ``near_m`` of ``p0`` and beyond
+    it toward ``p1``, ``(c - p0) . (p1 - p0) > 0``. A route re-planned every step from a point
+    between a door's approach point and the door otherwise starts by turning back to the
+    approach point, and the cop shuttles there and back forever."""
+    while len(path) >= 2:
+        (ax, ay), (bx, by) = path[0], path[1]
+        ahead = (here[0] - ax) * (bx - ax) + (here[1] - ay) * (by - ay)
+        if ahead > 0 and math.dist(here, path[0]) < near_m:
+            path = path[1:]
+        else:
+            break
+    return path

@@ -168,3 +168,18 @@ def test_waypoints_stay_in_rooms_or_cross_doors(
                                                                       strict=True)]
     length = sum(math.dist(p, q) for p, q in zip([start, *mids], [*mids, goal], strict=True))
     assert length == pytest.approx(brute_force(world, ra, start, rb, goal)[0], abs=1e-9)
+
+
+def test_trim_passed_drops_the_approach_point_behind_the_cop(map_a: Map) -> None:
+    # Re-planned from between a door's approach point and the door, the route must not send
+    # the cop back to the approach point (it would shuttle there and back forever).
+    from policies.room_paths import trim_passed
+
+    door = map_a.doors_between("study", "hallway")[0]
+    mid = door.midpoint_xy
+    approach = (mid[0], mid[1] - 0.3)
+    here = (mid[0], mid[1] - 0.15)  # past the approach point, short of the door
+    path = ((approach[0], approach[1]), (mid[0], mid[1] + 0.3), (0.0, 0.5))
+    trimmed = trim_passed(path, here, 0.3)
+    assert trimmed[0] == path[1]
+    assert trim_passed(path, (approach[0], approach[1] - 0.5), 0.3) == path  # not passed yet

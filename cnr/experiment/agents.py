@@ -15,7 +15,7 @@ from typing import Any, Protocol
 from policies.codebook import Statement
 from policies.gaussian_mixture import GaussianMixture
 from policies.map_model import Map, Pose2D
-from policies.room_paths import room_path, waypoints
+from policies.room_paths import room_path, trim_passed, waypoints
 from policies.room_probability import exact_mass
 from robot_agent.sim_world import clearance_m
 
@@ -108,7 +108,7 @@ class _PointFollower:
             self.waited = 0
         self.waited += 1
         route = tuple(waypoints(world, here, self.goals[self.index]))
-        return trim_passed(route[1:] or route, here)  # route[0] is ``here`` itself
+        return trim_passed(route[1:] or route, here, 2 * REACHED_M)  # route[0] is ``here`` itself
 
 
 class GreedyRoom:
@@ -173,22 +173,6 @@ class FixedSweep:
         return AgentDecision(path, (), room)
 
 
-def trim_passed(path: tuple[Point, ...], here: Point,
-                near_m: float = 2 * REACHED_M) -> tuple[Point, ...]:
-    """Drop leading points the cop has already passed: within ``near_m`` of ``p0`` and beyond
-    it toward ``p1``, ``(c - p0) . (p1 - p0) > 0``. A route re-planned every step from a point
-    between a door's approach point and the door otherwise starts by turning back to the
-    approach point, and the cop shuttles there and back forever."""
-    while len(path) >= 2:
-        (ax, ay), (bx, by) = path[0], path[1]
-        ahead = (here[0] - ax) * (bx - ax) + (here[1] - ay) * (by - ay)
-        if ahead > 0 and math.dist(here, path[0]) < near_m:
-            path = path[1:]
-        else:
-            break
-    return path
-
-
 class HierarchyAgent:
     """The hierarchical POMDP policy (``policies.hierarchy``); ``ask=False`` is the NeverAsk
     baseline: the same moves, no questions."""
@@ -205,7 +189,7 @@ class HierarchyAgent:
         path = tuple((float(x), float(y)) for x, y in d.path_xy) or (
             (float(d.waypoint_xy[0]), float(d.waypoint_xy[1])),
         )
-        path = trim_passed(path, (cop_pose.x_m, cop_pose.y_m))
+        path = trim_passed(path, (cop_pose.x_m, cop_pose.y_m), 2 * REACHED_M)
         questions = tuple(q.statement for q in d.questions) if self.ask else ()
         return AgentDecision(path, questions, d.search_room)
 
