@@ -18,7 +18,6 @@ from cnr.experiment.agents import (
     GreedyRoom,
     make_agent,
     sweep_points,
-    trim_passed,
 )
 from cnr.experiment.episode import (
     CONDITIONS,
@@ -30,6 +29,7 @@ from cnr.experiment.episode import (
 from cnr.experiment.runner import bootstrap_ci, plan_runs, run_experiment
 from policies.codebook import StatementSource, make_statement
 from policies.map_model import Map
+from policies.room_paths import trim_passed
 from robot_agent.sim_human import Answer
 from robot_agent.sim_world import viewcone_sees
 
@@ -201,9 +201,9 @@ def test_sweep_points_inside_rooms(map_a):
 
 def test_trim_passed_drops_a_point_behind(map_a):
     path = ((0.0, -0.2), (0.0, -0.8), (-1.0, -1.5))
-    assert trim_passed(path, (0.0, -0.45)) == path[1:]  # between approach point and door
-    assert trim_passed(path, (0.0, 0.1)) == path  # not yet at the approach point
-    assert trim_passed(path, (2.0, -0.3)) == path  # beyond it but far: keep it
+    assert trim_passed(path, (0.0, -0.45), 0.6) == path[1:]  # between approach point and door
+    assert trim_passed(path, (0.0, 0.1), 0.6) == path  # not yet at the approach point
+    assert trim_passed(path, (2.0, -0.3), 0.6) == path  # beyond it but far: keep it
 
 
 def test_bootstrap_ci_covers_the_mean():
