@@ -41,6 +41,12 @@ async function login() {
     location.replace(next);
     return;
   }
+  // The demo's printed link names its session: open that panel directly.
+  const session = new URL(location.href).searchParams.get("session");
+  if (session && /^[A-Za-z0-9_-]{1,64}$/.test(session)) {
+    location.replace(`operator.html?session=${encodeURIComponent(session)}`);
+    return;
+  }
   try {
     await showSessions(who.role);
   } catch (err) {
