@@ -55,6 +55,8 @@ class HierarchyParams:
     cop_std_m: float = 0.1
     # A path point closer than this to the cop counts as reached (Turtlebot goal tolerance).
     reach_m: float = 0.15
+    # Hysteresis of the search room, as a fraction of the spread of the upper Q values.
+    switch_margin: float = 0.05
     # A room-policy waypoint keeps this far from the room's walls (the robot's half width
     # would be 0.18 m, but the move is a direction, not a goal to hold).
     wall_margin_m: float = 0.05
@@ -64,7 +66,7 @@ class HierarchyParams:
     room_belief: Literal["exact", "hard"] = "exact"
 
     def __post_init__(self) -> None:
-        for name in ("cop_std_m", "reach_m", "wall_margin_m", "room_prune_rel"):
+        for name in ("cop_std_m", "reach_m", "wall_margin_m", "room_prune_rel", "switch_margin"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"HierarchyParams.{name} must be a finite number, got {v!r}")
@@ -245,11 +247,21 @@ class HierarchicalPolicy:
     # ------------------------------------------------------------------ decision
 
     def decide(
-        self, belief: GaussianMixture, cop_pose: tuple[float, float, float], n_questions: int = 3
+        self,
+        belief: GaussianMixture,
+        cop_pose: tuple[float, float, float],
+        n_questions: int = 3,
+        keep_search: str | None = None,
     ) -> Decision:
         """The next waypoint and the top ``n_questions`` distinct questions (module
         docstring). ``ValueError`` for a belief that is not 2-D, a pose outside the map,
-        or a negative ``n_questions``."""
+        or a negative ``n_questions``.
+
+        ``keep_search``: the room the previous decision searched. It stays the search room
+        unless another room's best upper value beats it by ``switch_margin`` of the spread of
+        the values: near-ties would otherwise flip the goal between two rooms at every step
+        and the cop would dither in the hallway between them.
+        """
         if belief.dim != 2:
             raise ValueError(f"belief must be the 2-D robber mixture [x, y], got d={belief.dim}")
         if isinstance(n_questions, bool) or int(n_questions) != n_questions or n_questions < 0:
@@ -266,7 +278,14 @@ class HierarchicalPolicy:
         masses = self.room_masses(belief)
         b_room = self.room_belief(belief, masses)
         q = lookahead_q(self.upper_model, self.upper_policy, b_room)
-        search, ask = decode_action(rooms, int(np.argmax(q)))
+        best = int(np.argmax(q))
+        if keep_search is not None and keep_search in rooms:
+            per_room = q.reshape(len(rooms), len(rooms))
+            k = rooms.index(keep_search)
+            spread = float(q.max() - q.min())
+            if float(q[best] - per_room[k].max()) <= self.params.switch_margin * spread:
+                best = k * len(rooms) + int(np.argmax(per_room[k]))
+        search, ask = decode_action(rooms, best)
         s = rooms.index(search)
         # Ask-room questions valued given the chosen search room: Q(search*, ask).
         room_qs = [

@@ -47,7 +47,7 @@ class Planner(Protocol):
     name: str
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
-               n_questions: int = 3) -> Plan: ...
+               n_questions: int = 3, previous: Plan | None = None) -> Plan: ...
 
 
 def room_question(room: str, value: float | None = None) -> QuestionSpec:
@@ -64,7 +64,7 @@ class FallbackPlanner:
         self.world = world
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
-               n_questions: int = 3) -> Plan:
+               n_questions: int = 3, previous: Plan | None = None) -> Plan:
         mass = exact_mass(belief, self.world)
         room = max(mass, key=lambda r: mass[r])
         goal = self.world.room(room).centroid_xy
@@ -92,11 +92,12 @@ class HierarchicalPlanner:
         self.fallback = FallbackPlanner(world)
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
-               n_questions: int = 3) -> Plan:
+               n_questions: int = 3, previous: Plan | None = None) -> Plan:
         if cop_pose is None:
             return self.fallback.decide(belief, cop_pose, n_questions)
         try:
-            d = self.policy.decide(belief, cop_pose, n_questions=n_questions)
+            d = self.policy.decide(belief, cop_pose, n_questions=n_questions,
+                                   keep_search=previous.search_room if previous else None)
         except ValueError as err:
             log.debug("hierarchical policy cannot decide (%s): greedy step", err)
             return self.fallback.decide(belief, cop_pose, n_questions)

@@ -151,7 +151,7 @@ class LiveSession:
             step = self.log.take_step()
             self.belief = fusion_step(self.belief, step, self.codebook).belief
             view = belief_view(self.belief, self.world)
-            plan = self.planner.decide(self.belief, step.cop_pose, MAX_OPEN_QUESTIONS)
+            plan = self.planner.decide(self.belief, step.cop_pose, MAX_OPEN_QUESTIONS, self.plan)
             second = [NewEvent(EventKind.BELIEF_SUMMARY, "server", {
                 "mean_xy": view["mean"], "cov": view["cov"], "room_probs": view["room_probs"],
                 "n_mixands": view["n_mixands"]}, now)]

@@ -209,3 +209,17 @@ def test_bench_hierarchy_times_both_branches(map_a: Map, policy_set: PolicySet) 
     assert out["all"]["n"] == 10
     assert out["in_room"]["n"] + out["path"]["n"] == 10
     assert out["in_room"]["n"] >= 1 and out["all"]["median_ms"] > 0
+
+
+def test_search_room_has_hysteresis(map_a: Map, hier: HierarchicalPolicy) -> None:
+    # Belief split evenly between library and kitchen: a near-tie. Whichever room was being
+    # searched stays the search room; a clear winner still takes over.
+    lib, kit = map_a.room("library").centroid_xy, map_a.room("kitchen").centroid_xy
+    covs = 0.05 * np.eye(2)[None].repeat(2, 0)
+    even = GaussianMixture(np.log([0.5, 0.5]), np.array([lib, kit]), covs)
+    cop = (*map_a.room("hallway").centroid_xy, 0.0)
+    free = hier.decide(even, cop, 0).search_room
+    other = "kitchen" if free == "library" else "library"
+    assert hier.decide(even, cop, 0, keep_search=other).search_room == other
+    clear = blob(lib)
+    assert hier.decide(clear, cop, 0, keep_search="kitchen").search_room == "library"

@@ -182,10 +182,13 @@ class HierarchyAgent:
         self.ask = ask
         self.n_questions = n_questions
         self.name = HIERARCHY if ask else "never_ask"
+        self.search: str | None = None  # the previous decision's room (hysteresis)
 
     def decide(self, belief: GaussianMixture, cop_pose: Pose2D) -> AgentDecision:
         pose = (cop_pose.x_m, cop_pose.y_m, cop_pose.heading_rad)
-        d = self.policy.decide(belief, pose, n_questions=self.n_questions if self.ask else 0)
+        d = self.policy.decide(belief, pose, n_questions=self.n_questions if self.ask else 0,
+                               keep_search=self.search)
+        self.search = d.search_room
         path = tuple((float(x), float(y)) for x, y in d.path_xy) or (
             (float(d.waypoint_xy[0]), float(d.waypoint_xy[1])),
         )
