@@ -21,6 +21,7 @@ from typing import Any
 
 from server.event_payloads import Condition
 from server.planner import load_hierarchical, policy_path
+from server.sessions import FINAL
 from server.settings import Settings, split_csv
 
 CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
@@ -93,9 +94,17 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     deadline = time.monotonic() + 60
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
-            raise SystemExit("the server did not start (port busy?)")
+            raise SystemExit(
+                f"the server did not start: is port {cfg.port} (HTTP) or a Zenoh endpoint "
+                f"({cfg.zenoh_listen or 'none'}) already in use? (see the log above)"
+            )
         time.sleep(0.05)  # polling uvicorn's own flag: it has no event to wait on
     manager = app.state.manager
+    # A demo drives one simulated cop: sessions left running by an earlier demo on the same
+    # data folder would steer it too, so they end here (their logs stay).
+    for old in manager.all():
+        if old.status not in FINAL:
+            old.stop("superseded by a new demo session")
     session = manager.create("mapA", Condition.BOTH)
     session.start()
     if solve:
