@@ -418,3 +418,29 @@ def test_lost_robot_is_shown(stack: Stack, tab: Tab) -> None:
         stack.cop.start()
     page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=true]', timeout=10000)
     tab.check_console()
+
+
+def test_two_operators_see_each_others_answers(stack: Stack, tab: Tab) -> None:
+    # Several operators at once: a second browser context on the same session. An answer
+    # given in one panel leaves the question list of both, and both stay error-free.
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    ctx2 = stack.browser.new_context(viewport={"width": 1024, "height": 768},
+                                     base_url=stack.server.url)
+    try:
+        other = Tab(ctx2.new_page(), [])
+        other.page.on("console", lambda m: other.errors.append(m.text) if m.type == "error"
+                      else None)
+        page2 = open_panel(stack, other, sid)
+        page.wait_for_selector("ol.questions li", timeout=15000)
+        qid = page.locator("ol.questions li").first.get_attribute("data-qid")
+        page2.wait_for_selector(f'ol.questions li[data-qid="{qid}"]', timeout=15000)
+        page.locator(f'ol.questions li[data-qid="{qid}"] button', has_text="No").click()
+        page2.wait_for_selector(f'ol.questions li[data-qid="{qid}"]', state="detached",
+                                timeout=10000)
+        answers = stack.events(sid, "answer")
+        assert [(a.payload["question_id"], a.payload["answer"]) for a in answers] == [(qid, "no")]
+        tab.check_console()
+        other.check_console()
+    finally:
+        ctx2.close()
