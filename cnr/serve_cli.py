@@ -16,6 +16,7 @@ ListenOpt = Annotated[str | None, typer.Option(
     "--zenoh-listen", help="Comma-separated Zenoh listen endpoints (CNR_ZENOH_LISTEN).")]
 ConnectOpt = Annotated[str | None, typer.Option(
     "--zenoh-connect", help="Comma-separated Zenoh router endpoints (CNR_ZENOH_CONNECT).")]
+DEMO_RATE_HZ = 5.0
 RateOpt = Annotated[float | None, typer.Option(
     "--rate", help="Policy loop rate [Hz] (CNR_POLICY_RATE_HZ).")]
 
@@ -63,8 +64,10 @@ def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = 
     from server.demo import run_demo
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    # One session: the loop can run at 5 Hz (the heatmap and cop refresh live in the
+    # browser); `cnr serve` keeps the testbed's 2 Hz, which holds for ten sessions.
     run_demo(_settings(host, port, data_dir or Path("cnr-data"), zenoh_listen, zenoh_connect,
-                       rate), solve=solve)
+                       rate if rate is not None else DEMO_RATE_HZ), solve=solve)
 
 
 def export(
