@@ -240,3 +240,43 @@ def test_cli_runs_and_rejects_bad_input(map_a, tmp_path):
     rooms = far_rooms(map_a)
     cop_room = map_a.room_at(map_a.cop_start.x_m, map_a.cop_start.y_m)
     assert len(rooms) == 3 and cop_room not in rooms
+
+
+class _RankedRooms:
+    """A stand-in for the hierarchical policy: stays put, ranks the room questions in map
+    order, and honours ``n_questions`` as HierarchicalPolicy.decide does."""
+
+    def __init__(self, world: Map) -> None:
+        self.world = world
+        self.calls: list[int] = []
+
+    def decide(self, belief, pose, n_questions: int, keep_search=None):
+        from policies.hierarchy import Decision, RankedQuestion
+
+        self.calls.append(n_questions)
+        rooms = self.world.room_names()
+        qs = tuple(
+            RankedQuestion(make_statement(self.world, True, "inside", r, StatementSource.PULL),
+                           f"Is the robber inside the {r}?", -i / len(rooms), "room", 0.0)
+            for i, r in enumerate(rooms)
+        )[:n_questions]
+        here = (float(pose[0]), float(pose[1]))
+        return Decision(rooms[0], rooms[0], rooms[0], here, (here,), None, qs, ())
+
+
+def test_locked_out_questions_pass_their_slot_to_the_next_best(map_a):
+    """With the top questions on cooldown, the next best are asked (not an empty slot)."""
+    from cnr.experiment.agents import HierarchyAgent
+
+    policy = _RankedRooms(map_a)
+    agent = HierarchyAgent(policy)
+    ep = Episode(map_a, agent, "pull_only", "kitchen", EpisodeSeeds.derive(0, 3, 0),
+                 EpisodeParams(max_steps=16, confirm_prob=0.0))
+    ep.run()
+    assert min(policy.calls) >= len(map_a.room_names())  # the whole ranked list is offered
+    # 16 steps = 8 s < the 10 s cooldown: each question is asked at most once, so more than
+    # max_outstanding distinct ones means answered slots went to lower-ranked questions.
+    assert ep.questions_asked == len(ep._asked_at) > ep.params.max_outstanding
+    fixed = HierarchyAgent(_RankedRooms(map_a), n_questions=2)
+    d = fixed.decide(ep.belief, map_a.cop_start)
+    assert len(d.questions) == 2

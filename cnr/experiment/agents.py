@@ -175,9 +175,14 @@ class FixedSweep:
 
 class HierarchyAgent:
     """The hierarchical POMDP policy (``policies.hierarchy``); ``ask=False`` is the NeverAsk
-    baseline: the same moves, no questions."""
+    baseline: the same moves, no questions.
 
-    def __init__(self, policy: Any, ask: bool = True, n_questions: int = 3) -> None:
+    ``n_questions=None`` (default) returns every distinct question, best first: the episode
+    asks the best ones that are not locked out (cooldown) until ``max_outstanding`` are
+    pending. A fixed top 3 would leave the slots of locked-out questions empty instead of
+    passing them to the next best (Algorithm 1's top-N, taken over what can be asked)."""
+
+    def __init__(self, policy: Any, ask: bool = True, n_questions: int | None = None) -> None:
         self.policy = policy
         self.ask = ask
         self.n_questions = n_questions
@@ -186,7 +191,10 @@ class HierarchyAgent:
 
     def decide(self, belief: GaussianMixture, cop_pose: Pose2D) -> AgentDecision:
         pose = (cop_pose.x_m, cop_pose.y_m, cop_pose.heading_rad)
-        d = self.policy.decide(belief, pose, n_questions=self.n_questions if self.ask else 0,
+        n = self.n_questions
+        if n is None:  # rooms plus every object side: an upper bound on distinct questions
+            n = len(self.policy.world.rooms) + 4 * len(self.policy.world.objects)
+        d = self.policy.decide(belief, pose, n_questions=n if self.ask else 0,
                                keep_search=self.search)
         self.search = d.search_room
         path = tuple((float(x), float(y)) for x, y in d.path_xy) or (
