@@ -112,13 +112,17 @@ def concatenate(parts: list[GaussianMixture]) -> GaussianMixture:
 
 
 def gaussian_logpdf(x: FloatArray, means: FloatArray, covs: FloatArray) -> FloatArray:
-    """``log N(x_n; mu_k, Sigma_k)`` for points ``x (N,d)``: returns ``(N, K)``."""
+    """``log N(x_n; mu_k, Sigma_k)`` for points ``x (N,d)``: returns ``(N, K)``.
+
+    ``-1/2 (|L_k^-1 (x - mu_k)|^2 + log|Sigma_k| + d log 2 pi)`` with ``Sigma_k = L_k L_k^T``;
+    the whitening is one batched matrix product per mixand (BLAS), not a solve per point.
+    """
     chol = np.linalg.cholesky(covs)  # (K,d,d)
     d = means.shape[1]
-    diff = x[:, None, :] - means[None, :, :]  # (N,K,d)
-    # Solve L z = diff for every (n,k): move K first for batched solve.
-    z = np.linalg.solve(chol[None, :, :, :], diff[..., None])[..., 0]
-    maha = np.einsum("nkd,nkd->nk", z, z)
+    white = np.linalg.inv(chol)  # (K,d,d): L^-1, triangular
+    diff = x[None, :, :] - means[:, None, :]  # (K,N,d)
+    z = diff @ np.swapaxes(white, 1, 2)  # (K,N,d): rows (L^-1 diff)^T
+    maha = np.einsum("knd,knd->nk", z, z)
     log_det = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
     return np.asarray(-0.5 * (maha + log_det[None, :] + d * _LOG_2PI))
 
