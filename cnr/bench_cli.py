@@ -33,19 +33,7 @@ def bench_fusion(
         figures = run_bench(
             logs, world, progress=lambda done, total: bar.update(task, completed=done, total=total)
         )
-    if as_json:
-        typer.echo(json.dumps(figures, indent=2))
-        return
-    table = Table(title="cnr bench fusion")
-    table.add_column("figure")
-    table.add_column("value", justify="right")
-    for key, value in figures.items():
-        if isinstance(value, dict):
-            value = ", ".join(f"{k}: {v:.3g}" for k, v in value.items())
-        elif isinstance(value, float):
-            value = f"{value:.4g}"
-        table.add_row(key, str(value))
-    Console().print(table)
+    _emit("cnr bench fusion", figures, as_json)
 
 
 def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:

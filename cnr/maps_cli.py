@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from maps import BUNDLED, bundled_map_path
+from maps import resolve_map_path
 from policies.map_cnr2 import KNOWN_COP_STARTS
 from policies.map_loader import (
     DOCUMENT,
@@ -39,13 +39,6 @@ def summary(path: Path, m: Map) -> str:
     )
 
 
-def _resolve(file: Path) -> Path:
-    # Bundled names are accepted for convenience, unless a file of that name exists.
-    if not file.exists() and str(file) in BUNDLED:
-        return bundled_map_path(str(file))
-    return file
-
-
 def _fail(problems: list[MapProblem]) -> None:
     for p in problems:
         typer.echo(str(p))
@@ -61,7 +54,7 @@ def check(
     """Validate maps: print every problem as FILE: FIELD: REASON, else one summary per file."""
     failed = False
     for file in files:
-        path = _resolve(file)
+        path = resolve_map_path(file)
         try:
             m = load_map(path)
         except MapError as e:

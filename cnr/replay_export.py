@@ -27,12 +27,14 @@ def is_export(path: Path) -> bool:
 
 def replay_export(path: Path) -> dict[str, Any]:
     """Fuse every step of the export at ``path``; compare with its logged belief summaries."""
+    from maps import bundled_map_path
+    from policies.map_loader import load_map
     from server.export import read_exported_events
-    from server.session_replay import _load_world, replay_inputs_from_export
+    from server.session_replay import step_inputs_from_events
 
-    session, events = read_exported_events(path)
-    world = _load_world(str(session["map_name"]))
-    inputs = replay_inputs_from_export(path, world)
+    session, events = read_exported_events(path)  # read once: inputs and logged beliefs
+    world = load_map(bundled_map_path(str(session["map_name"])))
+    inputs = step_inputs_from_events(world, events)
     logged = [e["payload"] for e in events if e["kind"] == "belief_summary"]
     params = FusionParams()
     book = Codebook(world, params)

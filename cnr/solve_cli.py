@@ -22,7 +22,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from maps import BUNDLED, bundled_map_path
+from maps import resolve_map_path
 from policies.fusion_params import FusionParams
 from policies.map_loader import MapError, load_map
 from policies.map_model import Map
@@ -93,11 +93,6 @@ def load_policy_set(
         raise PolicyFileError(f"{path}: malformed policy file ({type(e).__name__}: {e})") from None
 
 
-def _resolve(path: Path) -> Path:
-    # A bundled name (mapA) is accepted unless a file of that name exists.
-    return bundled_map_path(str(path)) if not path.exists() and str(path) in BUNDLED else path
-
-
 def _fail(console: Console, message: str) -> None:
     console.print(f"[red]error:[/red] {message}", soft_wrap=True)
     raise typer.Exit(2)
@@ -140,7 +135,7 @@ def solve(
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:
-        world = load_map(_resolve(map_path))
+        world = load_map(resolve_map_path(map_path))
         room_params = replace(RoomPOMDPParams(), step_m=step_m)
     except MapError as e:
         _fail(console, "\n".join(str(p) for p in e.problems))

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -60,12 +59,21 @@ class _Faces:
     mid: FloatArray  # (D, 2) door midpoint
 
 
+# Faces per map, by content digest: hashing the whole frozen Map on every step (as an
+# lru_cache key would) costs more than the lookup saves.
+_FACES: dict[str, _Faces] = {}
+
+
 def _faces(world: Map) -> _Faces:
-    return _faces_cached(world.digest, world)
+    faces = _FACES.get(world.digest)
+    if faces is None:
+        if len(_FACES) >= 8:
+            _FACES.clear()
+        faces = _FACES[world.digest] = _build_faces(world)
+    return faces
 
 
-@lru_cache(maxsize=8)
-def _faces_cached(_digest: str, world: Map) -> _Faces:
+def _build_faces(world: Map) -> _Faces:
     min_x, min_y, max_x, max_y = world.bounds
     planes = [room.halfplanes() for room in world.rooms]
     box_n = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])

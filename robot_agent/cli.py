@@ -53,10 +53,10 @@ KeyOpt = Annotated[Path | None, typer.Option(help="TLS private key (PEM), for mu
 
 
 def _load_world(name_or_path: str) -> Map:
-    from maps import BUNDLED, bundled_map_path
+    from maps import BUNDLED, resolve_map_path
     from policies.map_loader import load_map
 
-    path = bundled_map_path(name_or_path) if name_or_path in BUNDLED else Path(name_or_path)
+    path = resolve_map_path(name_or_path)
     if not path.exists():
         raise typer.BadParameter(f"no map file {path} (bundled maps: {', '.join(BUNDLED)})")
     return load_map(path)

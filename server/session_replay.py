@@ -112,11 +112,16 @@ def replay_belief(
     return belief, log
 
 
-def _load_world(name: str) -> Map:
-    from maps import bundled_map_path
-    from policies.map_loader import load_map
-
-    return load_map(bundled_map_path(name))
+def step_inputs_from_events(world: Map, events: Iterable[Mapping[str, Any]]) -> list[StepInput]:
+    """The fusion inputs of every closed policy step of exported events (dicts with ``kind``,
+    ``payload``, ``seq``, ``stamp_s``, as :func:`server.export.read_exported_events` gives)."""
+    log = InputLog(world)
+    steps = []
+    for ev in events:
+        step = log.feed(ev["kind"], ev["payload"], ev["seq"], ev["stamp_s"])
+        if step is not None:
+            steps.append(step)
+    return steps
 
 
 def replay_inputs_from_export(path: Path | str, world: Map | None = None) -> list[StepInput]:
@@ -126,17 +131,13 @@ def replay_inputs_from_export(path: Path | str, world: Map | None = None) -> lis
     :func:`policies.fusion.fusion_step` from :func:`policies.fusion.initial_belief` (default
     :class:`FusionParams`) reproduces the live session's belief.
     """
+    from maps import bundled_map_path
+    from policies.map_loader import load_map
     from server.export import read_exported_events
 
     session, events = read_exported_events(path)
-    w = world if world is not None else _load_world(str(session["map_name"]))
+    w = world if world is not None else load_map(bundled_map_path(str(session["map_name"])))
     if world is not None and world.digest != session.get("map_digest", world.digest):
         raise ValueError(f"world: map digest {world.digest[:12]} is not the session's "
                          f"{str(session['map_digest'])[:12]}")
-    log = InputLog(w)
-    steps = []
-    for ev in events:
-        step = log.feed(ev["kind"], ev["payload"], ev["seq"], ev["stamp_s"])
-        if step is not None:
-            steps.append(step)
-    return steps
+    return step_inputs_from_events(w, events)

@@ -103,14 +103,12 @@ def experiment(
     """Run the paper's four input conditions and the baselines on simulated worlds."""
     from cnr.experiment.runner import run_experiment
     from cnr.solve_cli import default_policy_path
-    from maps import BUNDLED, bundled_map_path
+    from maps import resolve_map_path
     from policies.map_loader import MapError, load_map
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:
-        resolved = (bundled_map_path(str(map_path))
-                    if not map_path.exists() and str(map_path) in BUNDLED else map_path)
-        world = load_map(resolved)
+        world = load_map(resolve_map_path(map_path))
     except (MapError, OSError, ValueError) as e:
         _fail(console, f"--map {map_path}: {e}")
         raise
