@@ -44,8 +44,7 @@ def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:
     table.add_column("figure")
     table.add_column("value", justify="right")
     for key, value in figures.items():
-        if isinstance(value, float):
-            value = f"{value:.4g}"
+        value = _fmt(value)
         text = json.dumps(value, default=str) if isinstance(value, dict) else str(value)
         table.add_row(key, text)
     Console().print(table)
@@ -75,6 +74,49 @@ def bench_hierarchy_cmd(
         raise typer.Exit(2)
     figures = bench_hierarchy(world, load_policy_set(path, world), n_samples=samples)
     _emit("cnr bench hierarchy", figures, as_json)
+
+
+@bench_app.command("sim-calibration")
+def bench_sim_calibration_cmd(
+    policies: Annotated[
+        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
+    ] = None,
+    seeds: Annotated[int, typer.Option(min=1, help="Simulated runs per condition and room.")] = 10,
+    as_json: JsonOpt = False,
+) -> None:
+    """The simulated world and operator against the real mapA logs, figure by figure."""
+    from cnr.bench_fusion import bundled_logs
+    from cnr.experiment.calibration import log_figures, sim_figures
+    from cnr.experiment.cli import far_rooms
+    from cnr.replay_log import load_log
+    from cnr.solve_cli import default_policy_path, load_policy_set
+    from maps import bundled_map_path
+    from policies.map_loader import load_map
+
+    world = load_map(bundled_map_path("mapA"))
+    path = policies or default_policy_path(world)
+    if not path.exists():
+        typer.echo(f"error: no policy file at {path}; run `cnr solve maps/mapA.yaml`", err=True)
+        raise typer.Exit(2)
+    hierarchy = load_policy_set(path, world).hierarchy(world)
+    real = log_figures([load_log(p) for p in bundled_logs()], world)
+    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+        task = bar.add_task("simulated push-only and pull-only runs", total=None)
+        sim = sim_figures(world, hierarchy, far_rooms(world), seeds,
+                          progress=lambda d, t: bar.update(task, completed=d, total=t))
+    if as_json:
+        _emit("cnr bench sim-calibration", {"logs": real, "sim": sim}, True)
+        return
+    table = Table(title="cnr bench sim-calibration (mapA)")
+    for col in ("figure", "logs", "sim"):
+        table.add_column(col, justify="left" if col == "figure" else "right")
+    for key in real:
+        table.add_row(key, *(_fmt(v) for v in (real[key], sim[key])))
+    Console().print(table)
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 @bench_app.command("solve-scaling")

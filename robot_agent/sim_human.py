@@ -73,8 +73,9 @@ class HumanParams:
     # Mean of the exponential delay between a question and its answer [s].
     answer_delay_s: float = 4.0
     # Rate of volunteered statements [1/s]. The mapA logs hold 41 pushes over 167 policy steps
-    # of the push conditions (~0.25 per step); at an assumed 2-3 s per step, about 0.1 per s.
-    push_rate_per_s: float = 0.1
+    # of the push conditions (~0.25 per step), and a step of theirs took about 1 s (the cop
+    # moved a median 0.25 m per step at a Turtlebot's 0.3 m/s).
+    push_rate_per_s: float = 0.25
     # Chance that a push is false: 5 of the 36 real mapA pushes were (0.14).
     p_push_wrong: float = 0.15
     # While the robber is seen, chance that a push says where it is not (another watched room).

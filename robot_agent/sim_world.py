@@ -24,6 +24,9 @@ RobberMode = Literal["random", "goal"]
 ROBBER_MARGIN_M = 0.1
 #: The cop is steered by waypoints through door centres; a smaller margin lets it graze jambs.
 COP_MARGIN_M = 0.05
+# The goal-mode robber dwells up to this long at each goal, and replans after this long stuck [s].
+_DWELL_MAX_S = 15.0
+_STUCK_REPLAN_S = 20.0
 #: Door passage points sit this far from the door line on either side.
 DOOR_APPROACH_M = 0.3
 
@@ -264,8 +267,9 @@ class RobberSim:
         self.v_mps = 0.0
         self.route: list[Point] = []
         self._goals = object_front_points(world) or [r.centroid_xy for r in world.rooms]
-        self._dwell_steps = 0
-        self._stuck_steps = 0
+        # Timers in seconds, so the behaviour does not depend on the caller's step.
+        self._dwell_s = 0.0
+        self._stuck_s = 0.0
 
     @property
     def pose(self) -> Pose2D:
@@ -278,8 +282,8 @@ class RobberSim:
         else:
             self.heading_rad = wrap_angle(
                 self.heading_rad + self.rng.normal(0.0, self.turn_sigma_rps * math.sqrt(dt_s)))
-        if self._dwell_steps > 0:
-            self._dwell_steps -= 1
+        if self._dwell_s > 0.0:
+            self._dwell_s -= dt_s
             self.v_mps = 0.0
             return self.pose
         p = (self.x_m, self.y_m)
@@ -288,11 +292,11 @@ class RobberSim:
         if can_step(self.world, p, q, ROBBER_MARGIN_M):
             self.x_m, self.y_m = q
             self.v_mps = self.speed_mps
-            self._stuck_steps = 0
+            self._stuck_s = 0.0
         else:
             self.heading_rad = float(self.rng.uniform(-math.pi, math.pi))
             self.v_mps = 0.0
-            self._stuck_steps += 1
+            self._stuck_s += dt_s
         return self.pose
 
     def _steer_to_goal(self) -> None:
@@ -300,11 +304,11 @@ class RobberSim:
         while self.route and math.dist(here, self.route[0]) < 0.15:
             self.route.pop(0)
             if not self.route:
-                self._dwell_steps = int(self.rng.integers(0, 30))
-        if not self.route or self._stuck_steps > 40:
+                self._dwell_s = float(self.rng.uniform(0.0, _DWELL_MAX_S))
+        if not self.route or self._stuck_s > _STUCK_REPLAN_S:
             goal = self._goals[int(self.rng.integers(len(self._goals)))]
             self.route = route_waypoints(self.world, here, goal)
-            self._stuck_steps = 0
+            self._stuck_s = 0.0
         tx, ty = self.route[0]
         # Heading noise keeps the walk from looking scripted; 0.2 rad still converges.
         self.heading_rad = wrap_angle(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -129,7 +130,9 @@ def test_bad_run_parameters(map_a, tmp_path):
 
 def _in_front(world: Map, params: EpisodeParams, condition: str = "no_human",
               dist_m: float = 0.7) -> Episode:
-    """An episode with the robber ``dist_m`` straight ahead of the cop's start pose."""
+    """An episode with the robber ``dist_m`` straight ahead of the cop's start pose, moving
+    too slowly to leave the view in a few steps."""
+    params = replace(params, robber_speed_mps=0.01)
     s = world.cop_start
     xy = (s.x_m + dist_m * math.cos(s.heading_rad), s.y_m + dist_m * math.sin(s.heading_rad))
     ep = Episode(world, FixedSweep(world), condition, "hallway", EpisodeSeeds.derive(0, 0, 0),
@@ -271,10 +274,10 @@ def test_locked_out_questions_pass_their_slot_to_the_next_best(map_a):
     policy = _RankedRooms(map_a)
     agent = HierarchyAgent(policy)
     ep = Episode(map_a, agent, "pull_only", "kitchen", EpisodeSeeds.derive(0, 3, 0),
-                 EpisodeParams(max_steps=16, confirm_prob=0.0))
+                 EpisodeParams(dt_s=0.5, max_steps=16, confirm_prob=0.0))
     ep.run()
     assert min(policy.calls) >= len(map_a.room_names())  # the whole ranked list is offered
-    # 16 steps = 8 s < the 10 s cooldown: each question is asked at most once, so more than
+    # 16 steps of 0.5 s = 8 s < the 10 s cooldown: each question is asked at most once, so more than
     # max_outstanding distinct ones means answered slots went to lower-ranked questions.
     assert ep.questions_asked == len(ep._asked_at) > ep.params.max_outstanding
     fixed = HierarchyAgent(_RankedRooms(map_a), n_questions=2)

@@ -97,7 +97,9 @@ def experiment(
         ",".join(BASELINES)),
     policy: Annotated[str, typer.Option(
         help=f"Agent under the conditions: {', '.join(AGENTS)}.")] = HIERARCHY,
-    robber_mode: Annotated[str, typer.Option(help="Robber motion: random or goal.")] = "random",
+    robber_mode: Annotated[str, typer.Option(
+        help="Robber motion: goal (wanders between objects, like the testbed's) or random.",
+    )] = "goal",
     seed: Annotated[int, typer.Option(help="Entropy of every run's seed sequence.")] = 0,
 ) -> None:
     """Run the paper's four input conditions and the baselines on simulated worlds."""

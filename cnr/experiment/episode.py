@@ -1,12 +1,13 @@
 """One simulated run: the true world (robber, cop, cameras, human) and the agent that only
 sees its belief.
 
-Per policy step of ``dt_s`` (0.5 s, the testbed's 2 Hz): the robber and the cop move; the
-cop's viewcone is checked against the true geometry; a detection is shown to the human, whose
-confirmation (the robber really visible) is the capture; otherwise the human's answers and
-pushes that fell due are fused with the viewcone result, and the agent picks the next path and
-questions. The truth lives only here (``RobberSim``, ``SimulatedHuman``); the agent's models
-(the fusion's likelihoods) are not used to simulate anything.
+Per policy step of ``dt_s``: the robber and the cop move (in physics sub-steps of at most
+``physics_dt_s``); the cop's viewcone is checked against the true geometry; a detection is
+shown to the human, whose confirmation (the robber really visible) is the capture; otherwise
+the human's answers and pushes that fell due are fused with the viewcone result, and the agent
+picks the next path and questions. The truth lives only here (``RobberSim``,
+``SimulatedHuman``); the agent's models (the fusion's likelihoods) are not used to simulate
+anything.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from cnr.experiment.agents import Agent
 from policies.codebook import Codebook, Statement, StatementSource
 from policies.fusion import StepInput, fusion_step, initial_belief
 from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import moments
+from policies.gaussian_mixture import GaussianMixture, moments
 from policies.map_model import Map
 from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
 from robot_agent.sim_world import (
@@ -41,11 +42,19 @@ _PULL = frozenset({"pull_only", "both"})
 class EpisodeParams:
     """The simulated world and operator. Times in seconds, speeds in m/s."""
 
-    dt_s: float = 0.5
+    # One policy step. The mapA logs move the cop a median 0.25 m and the robber 0.24 m per
+    # step (cnr bench kinematics); a Turtlebot cop at 0.3 m/s covers that in about 1 s. The
+    # agent's models assume the same scale: the fusion's robber walk (0.1 m^2 per step) and
+    # the room policies' 0.5 m moves.
+    dt_s: float = 1.0
+    # The robots' motion is integrated in sub-steps no longer than this [s].
+    physics_dt_s: float = 0.1
     max_steps: int = 300
-    robber_mode: str = "random"
-    # The testbed's robber was a Turtlebot like the cop, driven slower than the cop's 0.3 m/s.
-    robber_speed_mps: float = 0.15
+    # The logs' robber entered another room 6.8 times per 100 steps; wandering between objects
+    # ("goal") does 4.5, a random walk 2.5 (cnr bench sim-calibration).
+    robber_mode: str = "goal"
+    # The logs' robber moved as far per step as the cop: both Turtlebots, at similar speeds.
+    robber_speed_mps: float = 0.25
     cop_v_max_mps: float = 0.3
     cop_omega_max_rps: float = 1.5
     # The true viewcone (the fusion's model has its own, imperfect, detect_prob).
@@ -74,8 +83,8 @@ class EpisodeParams:
                 raise ValueError(f"EpisodeParams.{f.name} must be in [0, 1], got {v!r}")
             if v < 0:
                 raise ValueError(f"EpisodeParams.{f.name} must be >= 0, got {v!r}")
-        for name in ("dt_s", "robber_speed_mps", "cop_v_max_mps", "cop_omega_max_rps",
-                     "view_range_m", "view_half_fov_rad"):
+        for name in ("dt_s", "physics_dt_s", "robber_speed_mps", "cop_v_max_mps",
+                     "cop_omega_max_rps", "view_range_m", "view_half_fov_rad"):
             v = getattr(self, name)
             if not v > 0:
                 raise ValueError(f"EpisodeParams.{name} must be positive, got {v!r}")
@@ -230,8 +239,10 @@ class Episode:
         p = self.params
         self.step_index += 1
         t = self.t_s
-        self.robber.step(p.dt_s)
-        self.cop.step(p.dt_s)
+        n_sub = max(1, math.ceil(p.dt_s / p.physics_dt_s - 1e-9))
+        for _ in range(n_sub):
+            self.robber.step(p.dt_s / n_sub)
+            self.cop.step(p.dt_s / n_sub)
         detected, confirmed = self.detect()
         if confirmed:
             self.captured = True
@@ -253,11 +264,14 @@ class Episode:
                         self.step_index, out.stamp_s, s.source.value, s.positive,
                         s.relation.value, s.reference, s.kind.value))
         # A detection the human rejected was a false alarm: the cop saw nothing there.
-        result = fusion_step(self.belief, StepInput(pose_t, fused, False), self.codebook)
-        self.belief = result.belief
+        self.belief = self._fuse(StepInput(pose_t, fused, False))
         self._record(t, detected)
         self._decide(t)
         return False
+
+    def _fuse(self, step: StepInput) -> GaussianMixture:
+        """The belief after ``step`` (a hook: calibration measures each statement's worth)."""
+        return fusion_step(self.belief, step, self.codebook).belief
 
     def _record(self, t_s: float, detected: bool) -> None:
         if not self.params.record_trace:

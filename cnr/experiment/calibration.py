@@ -1,0 +1,188 @@
+"""How closely the simulated world and operator resemble the testbed, measured on the mapA logs.
+
+The same figures for the real runs (the logs) and for simulated runs of the hierarchical policy:
+
+- ``cop_step_m_median``, ``robber_step_m_median``: distance moved per policy step;
+- ``robber_room_changes_per_100_steps``: how often the robber enters another room;
+- ``pushes_per_step`` (push-only runs) and ``answers_per_step`` (pull-only runs);
+- ``push_gain_nats``, ``answer_gain_nats``: the mean information one statement gives about the
+  robber's true room, ``log P(true room | step with it) - log P(true room | step without it)``,
+  each statement fused alone into the belief the run had before that step (our fusion for both
+  sources, so the two are measured with the same ruler);
+- ``pushes_true``, ``answers_true``: the share of statements that hold for the true position
+  (``robot_agent.statement_truth``, crisp regions).
+
+A figure with nothing to average is None.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+from typing import Any
+
+import numpy as np
+
+from cnr.experiment.agents import HIERARCHY, make_agent
+from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds
+from cnr.replay import step_inputs
+from cnr.replay_log import ReplayLog
+from policies.codebook import Codebook, Statement, StatementSource
+from policies.fusion import StepInput, fusion_step, initial_belief
+from policies.fusion_params import FusionParams
+from policies.gaussian_mixture import GaussianMixture
+from policies.map_model import Map
+from policies.room_probability import exact_mass
+from robot_agent.statement_truth import statement_holds
+
+#: Below this a room's probability counts as this (a log of zero would be -inf).
+_MASS_FLOOR = 1e-9
+
+
+def room_gain_nats(belief: GaussianMixture, step: StepInput, statement: Statement,
+                   truth_xy: tuple[float, float], world: Map, codebook: Codebook) -> float | None:
+    """``log P(r* | step + statement) - log P(r* | step)``, r* the room holding ``truth_xy``;
+    None when the truth is in no room (a doorway's wall thickness)."""
+    room = world.room_at(float(truth_xy[0]), float(truth_xy[1]))
+    if room is None:
+        return None
+    with_s = fusion_step(belief, StepInput(step.cop_pose, [statement], step.detected), codebook)
+    without = fusion_step(belief, StepInput(step.cop_pose, [], step.detected), codebook)
+    p_with = exact_mass(with_s.belief, world)[room]
+    p_without = exact_mass(without.belief, world)[room]
+    return math.log(max(p_with, _MASS_FLOOR)) - math.log(max(p_without, _MASS_FLOOR))
+
+
+@dataclass
+class _Tally:
+    """What one source (the logs, or the simulation) produced."""
+
+    cop_steps_m: list[float] = field(default_factory=list)
+    robber_steps_m: list[float] = field(default_factory=list)
+    room_changes: list[int] = field(default_factory=lambda: [0, 0])  # [changes, steps]
+    gains: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    truths: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    # condition -> [statements of its source, policy steps]
+    rates: dict[str, list[int]] = field(default_factory=lambda: defaultdict(lambda: [0, 0]))
+
+    def track(self, world: Map, cop_xy: Sequence[tuple[float, float]],
+              robber_xy: Sequence[tuple[float, float]]) -> None:
+        # A point in no room (a doorway's wall thickness) keeps the last room.
+        rooms = [r for r in (world.room_at(float(x), float(y)) for x, y in robber_xy) if r]
+        self.room_changes[0] += sum(a != b for a, b in pairwise(rooms))
+        self.room_changes[1] += max(len(robber_xy) - 1, 0)
+        for pts, out in ((cop_xy, self.cop_steps_m), (robber_xy, self.robber_steps_m)):
+            if len(pts) > 1:
+                out.extend(np.linalg.norm(np.diff(np.asarray(pts, float), axis=0), axis=1))
+
+    def statement(self, world: Map, codebook: Codebook, belief: GaussianMixture,
+                  step: StepInput, s: Statement, truth_xy: tuple[float, float],
+                  params: FusionParams) -> None:
+        gain = room_gain_nats(belief, step, s, truth_xy, world, codebook)
+        if gain is not None:
+            self.gains[s.source.value].append(gain)
+        self.truths[s.source.value].append(
+            statement_holds(world, s, truth_xy, step.cop_pose, params))
+
+    def figures(self) -> dict[str, Any]:
+        def mean(v: Sequence[float | bool]) -> float | None:
+            return float(np.mean(v)) if len(v) else None
+
+        def median(v: Sequence[float]) -> float | None:
+            return float(np.median(v)) if len(v) else None
+
+        def rate(condition: str) -> float | None:
+            n, steps = self.rates.get(condition, (0, 0))
+            return n / steps if steps else None
+
+        push, pull = StatementSource.PUSH.value, StatementSource.PULL.value
+        return {
+            "cop_step_m_median": median(self.cop_steps_m),
+            "robber_step_m_median": median(self.robber_steps_m),
+            "robber_room_changes_per_100_steps": (
+                100.0 * self.room_changes[0] / self.room_changes[1]
+                if self.room_changes[1] else None),
+            "pushes_per_step": rate("push_only"),
+            "answers_per_step": rate("pull_only"),
+            "push_gain_nats": mean(self.gains[push]),
+            "answer_gain_nats": mean(self.gains[pull]),
+            "pushes_true": mean(self.truths[push]),
+            "answers_true": mean(self.truths[pull]),
+            "pushes": len(self.truths[push]),
+            "answers": len(self.truths[pull]),
+        }
+
+
+_SOURCE_OF = {"push_only": StatementSource.PUSH, "pull_only": StatementSource.PULL}
+
+
+def log_figures(logs: Sequence[ReplayLog], world: Map,
+                params: FusionParams | None = None) -> dict[str, Any]:
+    """The calibration figures of real runs (see the module docstring)."""
+    params = params or FusionParams()
+    codebook = Codebook(world, params)
+    tally = _Tally()
+    for log in logs:
+        inputs, _ = step_inputs(log, world)
+        belief = initial_belief(world, params.initial_mixands)
+        tally.track(world, [s.cop_pose[:2] for s in log.steps if s.cop_pose is not None],
+                    [s.robber_pose[:2] for s in log.steps if s.robber_pose is not None])
+        source = _SOURCE_OF.get(log.condition)
+        if source is not None:
+            tally.rates[log.condition][1] += len(log.steps)
+        for step, step_in in zip(log.steps, inputs, strict=True):
+            for s in step_in.statements:
+                if s.source == source:
+                    tally.rates[log.condition][0] += 1
+                if step.robber_pose is not None and step_in.cop_pose is not None:
+                    truth = (step.robber_pose[0], step.robber_pose[1])
+                    tally.statement(world, codebook, belief, step_in, s, truth, params)
+            belief = fusion_step(belief, step_in, codebook).belief
+    return tally.figures()
+
+
+class _MeasuredEpisode(Episode):
+    """An episode that values each statement it fuses, against the true robber position."""
+
+    tally: _Tally
+
+    def _fuse(self, step: StepInput) -> GaussianMixture:
+        truth = (self.robber.x_m, self.robber.y_m)
+        for s in step.statements:
+            self.tally.statement(self.world, self.codebook, self.belief, step, s, truth,
+                                 self.params.fusion)
+        return super()._fuse(step)
+
+
+def sim_figures(world: Map, hierarchy: Any, start_rooms: Sequence[str], seeds: int,
+                params: EpisodeParams | None = None, entropy: int = 0,
+                progress: Callable[[int, int], None] | None = None,
+                policy: str = HIERARCHY) -> dict[str, Any]:
+    """The calibration figures of simulated push-only and pull-only runs of ``policy`` (the
+    hierarchy, built from ``hierarchy``), ``seeds`` per start room, seeded as ``cnr
+    experiment`` seeds them."""
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    params = params or EpisodeParams()
+    tally = _Tally()
+    total, done = 2 * seeds * len(start_rooms), 0
+    for condition, source in _SOURCE_OF.items():
+        for i, room in enumerate(start_rooms):
+            for seed in range(seeds):
+                agent = make_agent(policy, world, hierarchy)
+                ep = _MeasuredEpisode(world, agent, condition, room,
+                                      EpisodeSeeds.derive(entropy, seed, i), params, seed)
+                ep.tally = tally
+                result = ep.run()
+                tally.track(world, [r.cop_pose[:2] for r in result.trace],
+                            [r.robber_xy for r in result.trace])
+                counted = result.pushes if source == StatementSource.PUSH else result.answers
+                tally.rates[condition][0] += counted
+                tally.rates[condition][1] += result.steps
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+    return tally.figures()
