@@ -12,10 +12,17 @@ watched room (or an object in one) has an answer the human believes: "not there"
 probability ``p_correct``; anything else is unknowable and skipped with ``p_no_answer_unknown``,
 else guessed evenly. Answerable questions are skipped with ``p_no_answer``.
 
+Attention. With ``camera_dwell_s`` set, the human watches one camera at a time, as a person
+scanning a wall of feeds does: ``camera_dwell_s`` on each in turn, staying on a camera while it
+shows the robber (tracking), and moving to the camera of a room asked about when that camera
+shows the robber (a question tells them where to look). Pushes then come from the watched
+camera alone. Unset (None), the human sees every camera at once.
+
 Pushes arrive as a Poisson process of rate ``push_rate_per_s``. Robber seen: with
 ``p_push_negative`` a "not inside <other watched room>", else a positive statement about the
 cop (``p_push_cop``), the nearest object in its room (``p_push_object``) or its room. Robber
-unseen: "not inside <watched room>", as the real operators mostly said. With ``p_push_wrong``
+unseen: "not inside <watched room>" (with attention: the room on the watched camera), as the
+real operators mostly said. With ``p_push_wrong``
 the statement is replaced by a false one of the same form (a neighbouring room, another side
 of the object or cop, "not inside" the robber's own room).
 """
@@ -55,7 +62,7 @@ Sees = Callable[[Camera, tuple[float, float]], bool]
 
 _PROBABILITIES = (
     "p_correct", "p_no_answer", "p_no_answer_unknown", "p_push_wrong", "p_push_negative",
-    "p_push_object", "p_push_cop",
+    "p_push_object", "p_push_cop", "p_push_unseen",
 )
 
 
@@ -70,26 +77,37 @@ class HumanParams:
     p_no_answer: float = 0.1
     # Chance of not answering a question the cameras cannot answer (else a coin-flip guess).
     p_no_answer_unknown: float = 0.9
-    # Mean of the exponential delay between a question and its answer [s].
-    answer_delay_s: float = 4.0
-    # Rate of volunteered statements [1/s]. The mapA logs hold 41 pushes over 167 policy steps
-    # of the push conditions (~0.25 per step), and a step of theirs took about 1 s (the cop
-    # moved a median 0.25 m per step at a Turtlebot's 0.3 m/s).
-    push_rate_per_s: float = 0.25
+    # Mean of the exponential delay between a question and its answer [s]. With the
+    # experiment's three questions waiting at a time, 6 s gives the 0.41 answers per policy
+    # step of the real pull-only runs (cnr bench sim-calibration).
+    answer_delay_s: float = 6.0
+    # Rate at which pushes fall due [1/s] (some are then not made, see p_push_unseen). With
+    # the attention below, 0.3 gives the 0.23 pushes per policy step of the real push-only
+    # runs, a step of theirs taking about 1 s (cnr bench sim-calibration).
+    push_rate_per_s: float = 0.3
     # Chance that a push is false: 5 of the 36 real mapA pushes were (0.14).
     p_push_wrong: float = 0.15
-    # While the robber is seen, chance that a push says where it is not (another watched room).
-    p_push_negative: float = 0.3
+    # While the robber is seen, chance that a push says where it is not (another watched room):
+    # 10 of the 36 real mapA pushes were negative.
+    p_push_negative: float = 0.28
     # Of the positive pushes, the share about the cop and (of the rest) about the nearest
-    # object: of the real mapA pushes, 10/36 named the cop, 4 an object, 22 a room.
-    p_push_cop: float = 0.25
-    p_push_object: float = 0.25
+    # object: of the 26 positive real mapA pushes, 9 named the cop, 4 an object, 13 a room.
+    p_push_cop: float = 0.35
+    p_push_object: float = 0.24
     # Camera names the human watches; None: every camera on the map.
     watched_cameras: tuple[str, ...] | None = None
+    # Time on each camera while scanning for the robber [s]; None: all cameras at once. With
+    # p_push_unseen, fitted to the real push-only runs: 28% of pushes negative (logs: 10/36)
+    # and the first push that places the robber at step 9.6 (logs: 11, 30 and 7).
+    camera_dwell_s: float | None = 3.0
+    # Chance that a push falling due while the robber is out of view is made (a "not inside"
+    # statement), else the human keeps quiet and keeps looking.
+    p_push_unseen: float = 0.15
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if f.name == "watched_cameras":
+            if f.name == "watched_cameras" or (f.name == "camera_dwell_s"
+                                                and getattr(self, f.name) is None):
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float):
@@ -109,6 +127,9 @@ class HumanParams:
             if len(set(cams)) != len(cams):
                 raise ValueError(f"HumanParams.watched_cameras has duplicates: {cams!r}")
             object.__setattr__(self, "watched_cameras", tuple(cams))
+        if self.camera_dwell_s is not None and not self.camera_dwell_s > 0:
+            raise ValueError(f"HumanParams.camera_dwell_s must be positive or None, "
+                             f"got {self.camera_dwell_s!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,6 +187,11 @@ class SimulatedHuman:
         self._seq = 0
         self._now_s: float | None = None
         self._next_push_s: float | None = None
+        # Attention (camera_dwell_s): the watched camera's index and when the human moves on.
+        self._attended = 0
+        self._attend_until_s: float | None = None
+        if params.camera_dwell_s is not None and self.cameras:
+            self._attended = int(rng.integers(len(self.cameras)))
 
     # -- time ---------------------------------------------------------------------------
     def _advance(self, t_s: float) -> float:
@@ -211,14 +237,58 @@ class SimulatedHuman:
         while self._pending and self._pending[0][0] <= t:
             due, _, question = heapq.heappop(self._pending)
             out.append(Answer(question, self._answer(question, xy, pose, seen), due))
+            self._look_at(question, xy)
+        watched = self._attend(t, xy)
+        push_seen = seen if watched is None else self._sees(watched, (float(xy[0]), float(xy[1])))
         assert self._next_push_s is not None  # set by _advance
         while self._next_push_s <= t:
-            statement = self._push(xy, pose, seen)
+            statement = self._push(xy, pose, push_seen, watched)
             if statement is not None:
                 out.append(Push(statement, self._next_push_s))
             self._next_push_s += self._push_gap_s()
         out.sort(key=lambda o: o.stamp_s)
         return out
+
+    # -- attention ------------------------------------------------------------------------
+    @property
+    def attended_camera(self) -> Camera | None:
+        """The camera the human is looking at; None without attention (they see them all)."""
+        if self.params.camera_dwell_s is None or not self.cameras:
+            return None
+        return self.cameras[self._attended]
+
+    def _attend(self, t: float, xy: np.ndarray) -> Camera | None:
+        """Scan on to time ``t``: stay while the watched camera shows the robber, else move to
+        the next camera every ``camera_dwell_s``."""
+        cam = self.attended_camera
+        dwell = self.params.camera_dwell_s
+        if cam is None or dwell is None:
+            return None
+        pt = (float(xy[0]), float(xy[1]))
+        if self._attend_until_s is None:
+            self._attend_until_s = t + dwell
+        if self._sees(cam, pt):
+            self._attend_until_s = t + dwell  # tracking: the dwell restarts when it leaves
+            return cam
+        while self._attend_until_s <= t:
+            self._attended = (self._attended + 1) % len(self.cameras)
+            self._attend_until_s += dwell
+        return self.cameras[self._attended]
+
+    def _look_at(self, q: Statement, xy: np.ndarray) -> None:
+        """Answering about a room means looking at its camera: one that shows the robber holds
+        the human's attention from then on."""
+        if self.attended_camera is None:
+            return
+        room = q.reference if q.kind is ReferenceKind.ROOM else (
+            self.world.object(q.reference).room if q.kind is ReferenceKind.OBJECT else None)
+        pt = (float(xy[0]), float(xy[1]))
+        for i, cam in enumerate(self.cameras):
+            if cam.room == room and self._sees(cam, pt):
+                self._attended = i
+                if self._now_s is not None and self.params.camera_dwell_s is not None:
+                    self._attend_until_s = self._now_s + self.params.camera_dwell_s
+                return
 
     def robber_seen(self, robber_xy: ArrayLike) -> bool:
         """Whether any watched camera shows the robber."""
@@ -272,8 +342,10 @@ class SimulatedHuman:
     def _pick(self, options: list[Statement]) -> Statement | None:
         return options[int(self._rng.integers(len(options)))] if options else None
 
-    def _push(self, xy: np.ndarray, pose: np.ndarray | None, seen: bool) -> Statement | None:
-        """One volunteered statement, or None when nothing fits (then the push is dropped)."""
+    def _push(self, xy: np.ndarray, pose: np.ndarray | None, seen: bool,
+              watched: Camera | None = None) -> Statement | None:
+        """One volunteered statement, or None when nothing fits (then the push is dropped).
+        ``watched``: the one camera the human looks at (attention), else None."""
         p = self.params
         rng = self._rng
         room = self.world.room_at(float(xy[0]), float(xy[1]))
@@ -282,8 +354,13 @@ class SimulatedHuman:
             return None  # off the rooms: nothing a camera-watcher would say
         if seen and rng.random() >= p.p_push_negative:
             return self._positive_push(room, xy, pose, wrong)
+        if not seen and p.p_push_unseen < 1.0 and rng.random() >= p.p_push_unseen:
+            return None
         if wrong:
             return self._make(False, Relation.INSIDE, room)
+        if watched is not None and not seen:
+            # An empty feed: its room, unless the robber stands in a corner the camera misses.
+            return self._make(False, Relation.INSIDE, watched.room)
         others = [self._make(False, Relation.INSIDE, r) for r in self.watched_rooms if r != room]
         return self._pick(others)
 

@@ -46,6 +46,10 @@ def test_log_figures_count_what_the_logs_hold(map_a, log_paths):
         xy = np.array([s["cop_pose"][:2] for s in r["steps"] if s.get("cop_pose")])
         steps.extend(np.hypot(*np.diff(xy, axis=0).T))
     assert figs["cop_step_m_median"] == pytest.approx(float(np.median(steps)))
+    firsts = [next(k for k, s in enumerate(r["steps"], start=1)
+                   if any(o.startswith("Is ") for o in s["observations"]))
+              for r in raw if r["condition"] == "pull_only"]
+    assert figs["first_answer_step_mean"] == pytest.approx(np.mean(firsts))
     for key in ("pushes_true", "answers_true"):
         assert 0.0 <= figs[key] <= 1.0
     assert figs["robber_room_changes_per_100_steps"] > 0
@@ -81,6 +85,7 @@ def test_sim_figures_follow_the_worlds_parameters(map_a):
     assert figs["cop_step_m_median"] <= params.cop_v_max_mps * params.dt_s + 1e-9
     assert figs["pushes_per_step"] > 0 and figs["answers_per_step"] > 0
     assert figs["pushes"] > 0 and figs["answers"] > 0
+    assert figs["first_answer_step_mean"] >= 1 and figs["first_positive_push_step_mean"] >= 1
     with pytest.raises(ValueError, match="seeds"):
         sim_figures(map_a, None, ["kitchen"], 0, params, policy="greedy_ask")
 

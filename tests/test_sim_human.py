@@ -40,6 +40,10 @@ def room_sees(world: Map) -> Callable[[Camera, tuple[float, float]], bool]:
 
 
 def human(world: Map, seed: int = 0, **kw: Any) -> SimulatedHuman:
+    """A human who sees every camera at once and pushes whatever they see, unless ``kw`` turns
+    attention on: most tests check the statements, not the scanning."""
+    kw.setdefault("camera_dwell_s", None)
+    kw.setdefault("p_push_unseen", 1.0)
     return SimulatedHuman(world, HumanParams(**kw), np.random.default_rng(seed), room_sees(world))
 
 
@@ -297,3 +301,50 @@ def test_unknown_camera_and_bad_inputs(map_a: Map) -> None:
         h.poll(0.0, (0.0,), COP)
     with pytest.raises(TypeError, match="Statement"):
         h.ask("Is the robber in the study?", 0.0)  # type: ignore[arg-type]
+
+
+def test_attention_scans_the_cameras_then_tracks_the_robber(map_a: Map) -> None:
+    dwell = 2.0
+    h = human(map_a, seed=4, camera_dwell_s=dwell, push_rate_per_s=2.0, p_push_wrong=0.0,
+              p_push_negative=0.0)
+    kitchen = (-1.0, 2.0)
+    assert h.attended_camera is not None
+    order = [c.name for c in h.cameras]
+    start = order.index(h.attended_camera.name)
+    target = order.index("kitchen camera")
+    hops = (target - start) % len(order)
+    before: list[Push] = []
+    after: list[Push] = []
+    watched: list[str] = []
+    for t in np.arange(0.0, 40.0, 0.5):
+        outs = h.poll(float(t), kitchen, COP)
+        assert h.attended_camera is not None
+        watched.append(h.attended_camera.name)
+        found = h.attended_camera.name == "kitchen camera"
+        (after if found else before).extend(o for o in outs if isinstance(o, Push))
+    # One camera per dwell, in map order, until the kitchen's; then it stays there.
+    first = watched.index("kitchen camera")
+    assert first == pytest.approx(hops * dwell / 0.5, abs=1)
+    assert set(watched[first:]) == {"kitchen camera"}
+    # Scanning: only "not inside <the room on screen>", all true; found: where it is.
+    assert all(not p.statement.positive and p.statement.reference != "kitchen" for p in before)
+    assert after and all(p.statement.positive for p in after)
+
+
+def test_an_answer_moves_attention_to_the_room_asked_about(map_a: Map) -> None:
+    h = human(map_a, seed=5, camera_dwell_s=1000.0, answer_delay_s=0.0, push_rate_per_s=0.0)
+    q = make_statement(map_a, True, Relation.INSIDE, "kitchen", StatementSource.PULL)
+    h.ask(q, 0.0)
+    h.poll(0.5, (-1.0, 2.0), COP)
+    assert h.attended_camera is not None and h.attended_camera.name == "kitchen camera"
+
+
+def test_a_quiet_human_pushes_nothing_while_the_robber_is_out_of_view(map_a: Map) -> None:
+    h = human(map_a, seed=6, camera_dwell_s=1000.0, p_push_unseen=0.0, push_rate_per_s=2.0)
+    assert h.attended_camera is not None
+    room = h.attended_camera.room
+    elsewhere = next(r for r in map_a.rooms if r.name != room).centroid_xy
+    outs = [o for t in range(50) for o in h.poll(float(t), elsewhere, COP)]
+    assert outs == []
+    with pytest.raises(ValueError, match="camera_dwell_s"):
+        HumanParams(camera_dwell_s=0.0)

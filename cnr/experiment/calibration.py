@@ -9,8 +9,13 @@ The same figures for the real runs (the logs) and for simulated runs of the hier
   robber's true room, ``log P(true room | step with it) - log P(true room | step without it)``,
   each statement fused alone into the belief the run had before that step (our fusion for both
   sources, so the two are measured with the same ruler);
+- ``pushes_negative``: the share of pushes that say where the robber is not;
 - ``pushes_true``, ``answers_true``: the share of statements that hold for the true position
-  (``robot_agent.statement_truth``, crisp regions).
+  (``robot_agent.statement_truth``, crisp regions);
+- ``first_positive_push_step_mean`` (push-only runs), ``first_answer_step_mean`` (pull-only
+  runs): the policy step of a run's first positive push ("it is in / in front of ...") and of
+  its first answer, over the runs that have one: how soon the human first places the robber
+  unasked, and how soon they first answer.
 
 A figure with nothing to average is None.
 """
@@ -67,6 +72,21 @@ class _Tally:
     truths: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
     # condition -> [statements of its source, policy steps]
     rates: dict[str, list[int]] = field(default_factory=lambda: defaultdict(lambda: [0, 0]))
+    first_steps: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
+    push_polarity: list[bool] = field(default_factory=list)  # positive?
+
+    def first(self, condition: str, steps: Sequence[tuple[int, str, bool]]) -> None:
+        """``steps``: (policy step, source, positive) of a run's statements, in order."""
+        if condition == "push_only":
+            hit = [k for k, src, pos in steps if src == StatementSource.PUSH.value and pos]
+            key = "push"
+        elif condition == "pull_only":
+            hit = [k for k, src, _ in steps if src == StatementSource.PULL.value]
+            key = "answer"
+        else:
+            return
+        if hit:
+            self.first_steps[key].append(hit[0])
 
     def track(self, world: Map, cop_xy: Sequence[tuple[float, float]],
               robber_xy: Sequence[tuple[float, float]]) -> None:
@@ -84,6 +104,8 @@ class _Tally:
         gain = room_gain_nats(belief, step, s, truth_xy, world, codebook)
         if gain is not None:
             self.gains[s.source.value].append(gain)
+        if s.source is StatementSource.PUSH:
+            self.push_polarity.append(s.positive)
         self.truths[s.source.value].append(
             statement_holds(world, s, truth_xy, step.cop_pose, params))
 
@@ -109,8 +131,12 @@ class _Tally:
             "answers_per_step": rate("pull_only"),
             "push_gain_nats": mean(self.gains[push]),
             "answer_gain_nats": mean(self.gains[pull]),
+            "pushes_negative": (1.0 - float(np.mean(self.push_polarity))
+                                if self.push_polarity else None),
             "pushes_true": mean(self.truths[push]),
             "answers_true": mean(self.truths[pull]),
+            "first_positive_push_step_mean": mean(self.first_steps["push"]),
+            "first_answer_step_mean": mean(self.first_steps["answer"]),
             "pushes": len(self.truths[push]),
             "answers": len(self.truths[pull]),
         }
@@ -133,14 +159,17 @@ def log_figures(logs: Sequence[ReplayLog], world: Map,
         source = _SOURCE_OF.get(log.condition)
         if source is not None:
             tally.rates[log.condition][1] += len(log.steps)
-        for step, step_in in zip(log.steps, inputs, strict=True):
+        said: list[tuple[int, str, bool]] = []
+        for k, (step, step_in) in enumerate(zip(log.steps, inputs, strict=True), start=1):
             for s in step_in.statements:
+                said.append((k, s.source.value, s.positive))
                 if s.source == source:
                     tally.rates[log.condition][0] += 1
                 if step.robber_pose is not None and step_in.cop_pose is not None:
                     truth = (step.robber_pose[0], step.robber_pose[1])
                     tally.statement(world, codebook, belief, step_in, s, truth, params)
             belief = fusion_step(belief, step_in, codebook).belief
+        tally.first(log.condition, said)
     return tally.figures()
 
 
@@ -179,6 +208,8 @@ def sim_figures(world: Map, hierarchy: Any, start_rooms: Sequence[str], seeds: i
                 result = ep.run()
                 tally.track(world, [r.cop_pose[:2] for r in result.trace],
                             [r.robber_xy for r in result.trace])
+                tally.first(condition, [(r.step, r.source, r.positive)
+                                        for r in result.statements])
                 counted = result.pushes if source == StatementSource.PUSH else result.answers
                 tally.rates[condition][0] += counted
                 tally.rates[condition][1] += result.steps
