@@ -125,7 +125,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 store, bridge, worlds, rate_hz=cfg.policy_rate_hz,
                 question_refresh_s=cfg.question_refresh_s,
                 default_robot_id=cfg.default_robot_id,
-                policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()))
+                policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()),
+                robot_grace_s=cfg.robot_grace_s)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
             restored = manager.restore()

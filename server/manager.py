@@ -47,8 +47,10 @@ class SessionManager:
     def __init__(self, store: EventStore, bridge: ZenohBridge | None, worlds: dict[str, Map], *,
                  rate_hz: float = 2.0, question_refresh_s: float = 15.0,
                  default_robot_id: str = "cop1", policy_dir: Path | None = None,
-                 scenes: Sequence[Any] = ()) -> None:
+                 scenes: Sequence[Any] = (), robot_grace_s: float = 10.0) -> None:
         self.store, self.bridge, self.worlds = store, bridge, worlds
+        self.robot_grace_s = robot_grace_s
+        self._grace_timers: list[threading.Timer] = []
         self.rate_hz, self.question_refresh_s = rate_hz, question_refresh_s
         self.default_robot_id, self.policy_dir = default_robot_id, policy_dir
         self.scenes = tuple(scenes)
@@ -109,8 +111,26 @@ class SessionManager:
                 self._live[rec.id] = live
             if live.status in (SessionStatus.RUNNING, SessionStatus.PAUSED):
                 live.start_loop()
+            if live.status is SessionStatus.RUNNING and self.bridge is not None:
+                # Its robot was alive before the restart; if it does not reappear, no token
+                # will ever vanish to say so: give it robot_grace_s, then mark it lost.
+                timer = threading.Timer(self.robot_grace_s, self._lost_unless_back, (rec.id,))
+                timer.daemon = True
+                timer.start()
+                self._grace_timers.append(timer)
             n += 1
         return n
+
+    def _lost_unless_back(self, session_id: str) -> None:
+        with self._lock:
+            live = None if self._closed else self._live.get(session_id)
+        if live is None or self.bridge is None:
+            return
+        agent = self.bridge.robot(live.robot_id)
+        if agent is None or not agent.alive:
+            log.info("session %s: robot %s not back %.0f s after the restart", session_id,
+                     live.robot_id, self.robot_grace_s)
+            live.presence(False)
 
     def get(self, session_id: str) -> LiveSession:
         with self._lock:
@@ -202,6 +222,8 @@ class SessionManager:
         with self._lock:
             self._closed = True
             sessions = list(self._live.values())
+            for timer in self._grace_timers:
+                timer.cancel()
         for s in sessions:
             s.stop_loop()
 

@@ -50,6 +50,10 @@ class Settings(BaseSettings):
     zenoh_tls_key: Path | None = None
     policy_rate_hz: float = Field(default=2.0, gt=0.0, le=50.0)
     question_refresh_s: float = Field(default=15.0, gt=0.0)
+    robot_grace_s: float = Field(
+        default=10.0, gt=0.0,
+        description="after a restart, a running session's cop that is not back within this "
+        "many seconds is marked lost (the session pauses until it returns)")
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)
     policy_dir: Path | None = Field(default=None,
                                   description="folder holding policies/<map>.policy.json.gz "
@@ -66,7 +70,7 @@ class Settings(BaseSettings):
     viser_exp_port: int = Field(default=0, ge=0, le=65535,
                                 description="experimenter scene's loopback port (0: any free one)")
 
-    @field_validator("policy_rate_hz", "question_refresh_s")
+    @field_validator("policy_rate_hz", "question_refresh_s", "robot_grace_s")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

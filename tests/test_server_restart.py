@@ -30,9 +30,12 @@ pytestmark = pytest.mark.slow
 
 
 @contextmanager
-def server(tmp: Path, port: int, rate_hz: float) -> Iterator[subprocess.Popen[bytes]]:
+def server(tmp: Path, port: int, rate_hz: float,
+           robot_grace_s: float = 600.0) -> Iterator[subprocess.Popen[bytes]]:
+    """``cnr serve`` on ``tmp``. No robot runs here: the default grace keeps a restored session
+    running for the test's length instead of marking its cop lost."""
     env = {**os.environ, "CNR_OPERATOR_TOKENS": OP, "CNR_EXPERIMENTER_TOKENS": EX,
-           "CNR_WEB_DIR": str(tmp / "no-web")}
+           "CNR_WEB_DIR": str(tmp / "no-web"), "CNR_ROBOT_GRACE_S": str(robot_grace_s)}
     cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "serve", "--port",
            str(port), "--data-dir", str(tmp), "--zenoh-listen",
            f"tcp/127.0.0.1:{free_port()}", "--rate", str(rate_hz)]
@@ -117,3 +120,22 @@ def test_sigkill_loses_nothing_acknowledged_and_belief_is_rebuilt(tmp_path: Path
     np.testing.assert_allclose(mean, after["mean"], rtol=0, atol=1e-12)  # same as above
     n_answers = sum(1 for k in acked.values() if k == "answer")
     assert sum(len(s.statements) for s in steps) == 4 + n_answers  # 4 pushed, all yes/no
+
+
+def test_a_robot_not_back_after_a_restart_is_marked_lost(tmp_path: Path) -> None:
+    """Its liveliness token vanished with the old server: nothing else would ever say so."""
+    port = free_port()
+    base = f"http://127.0.0.1:{port}/api"
+    with server(tmp_path, port, rate_hz=2.0) as proc, httpx.Client(base_url=base) as c:
+        sid = c.post("/sessions", json={"map": "mapA", "condition": "both"},
+                     headers=EX_H).json()["id"]
+        c.post(f"/sessions/{sid}/start", headers=EX_H)
+        assert c.get(f"/sessions/{sid}", headers=OP_H).json()["status"] == "running"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    with server(tmp_path, port, rate_hz=2.0, robot_grace_s=1.0), \
+            httpx.Client(base_url=base) as c:
+        wait_for(lambda: c.get(f"/sessions/{sid}", headers=OP_H).json()["status"] == "paused",
+                 what="the session to pause for its lost robot")
+        kinds = [e["kind"] for e in c.get(f"/sessions/{sid}/events", headers=OP_H).json()]
+        assert kinds.count("robot_lost") == 1
