@@ -21,10 +21,10 @@ camera alone. Unset (None), the human sees every camera at once.
 Pushes arrive as a Poisson process of rate ``push_rate_per_s``. Robber seen: with
 ``p_push_negative`` a "not inside <other watched room>", else a positive statement about the
 cop (``p_push_cop``), the nearest object in its room (``p_push_object``) or its room. Robber
-unseen: "not inside <watched room>" (with attention: the room on the watched camera), as the
-real operators mostly said. With ``p_push_wrong``
-the statement is replaced by a false one of the same form (a neighbouring room, another side
-of the object or cop, "not inside" the robber's own room).
+unseen: made with ``p_push_unseen`` only (else the human keeps looking), as "not inside
+<watched room>" (with attention: the room on the watched camera), as the real operators mostly
+said. With ``p_push_wrong`` the statement is replaced by a false one of the same form (a
+neighbouring room, another side of the object or cop, "not inside" the robber's own room).
 """
 
 from __future__ import annotations
