@@ -283,3 +283,21 @@ def test_locked_out_questions_pass_their_slot_to_the_next_best(map_a):
     fixed = HierarchyAgent(_RankedRooms(map_a), n_questions=2)
     d = fixed.decide(ep.belief, map_a.cop_start)
     assert len(d.questions) == 2
+
+
+def test_example_runs_are_the_typical_ones():
+    """The plots' example is the (room, seed) whose no-human run took the median steps."""
+    from cnr.experiment.episode import EpisodeResult, StepRecord
+    from cnr.experiment.plots import _example
+
+    rec = StepRecord(0.0, (0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0), (1.0, 0.0, 1.0), False)
+
+    def run(condition: str, seed: int, steps: int) -> EpisodeResult:
+        return EpisodeResult("hierarchy", condition, "study", seed, steps, True, 0, 0, 0, (),
+                             (rec,))
+
+    results = [run("no_human", 0, 10), run("no_human", 1, 90), run("no_human", 2, 50),
+               run("both", 0, 5), run("both", 1, 30), run("both", 2, 20)]
+    picked = _example(results, "hierarchy")
+    assert {c: r.seed for c, r in picked.items()} == {"no_human": 2, "both": 2}
+    assert _example(results, "never_ask") == {}

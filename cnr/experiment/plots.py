@@ -3,8 +3,8 @@
 - ``steps_to_capture.png``: steps to capture per condition and baseline (the paper's run-time
   figure), each run a dot, the mean with its 95% interval.
 - ``belief_track.png``: belief mean +- 2 sigma in x and y against the true robber track for one
-  start room and seed under each condition; statements as vertical lines (green positive,
-  red negative), as in the paper's belief summaries.
+  typical start room and seed (see ``_example``) under each condition; statements as
+  vertical lines (green positive, red negative), as in the paper's belief summaries.
 - ``statement_heatmap.png``: how often each statement was fused, by reference and relation.
 - ``paths.png``: cop and robber paths for the same start and seed, without and with the human.
 """
@@ -35,12 +35,19 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def _example(results: Sequence[EpisodeResult], policy: str) -> dict[str, EpisodeResult]:
-    """Per condition, the traced run of the first start room (seed 0)."""
+    """Per condition, the traced runs of one (start room, seed): the one whose run without
+    the human (or under the first condition, without a no-human run) took the median number
+    of steps among the traced ones, so the example is typical rather than a lucky early
+    capture."""
     traced = [r for r in results if r.policy == policy and r.trace]
     if not traced:
         return {}
-    room = traced[0].start_room
-    return {r.condition: r for r in traced if r.start_room == room and r.seed == traced[0].seed}
+    conditions = [r.condition for r in traced]
+    pick = "no_human" if "no_human" in conditions else conditions[0]
+    ref = sorted((r for r in traced if r.condition == pick),
+                 key=lambda r: (r.steps, r.start_room, r.seed))
+    key = (ref[len(ref) // 2].start_room, ref[len(ref) // 2].seed)
+    return {r.condition: r for r in traced if (r.start_room, r.seed) == key}
 
 
 def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: Path) -> Path:

@@ -30,8 +30,8 @@ BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 20_170_601
 CI_METHOD = (f"percentile bootstrap of the mean, {BOOTSTRAP_RESAMPLES} resamples; uncaptured "
              "runs count as max_steps (so means are lower bounds when capture_rate < 1)")
-#: Runs whose per-step trace (truth, belief moments) is kept for the plots: seed 0 only.
-TRACE_SEEDS = (0,)
+#: Runs whose per-step trace (truth, belief moments) is kept for the plots' example runs.
+TRACE_SEEDS = tuple(range(5))
 CSV_FIELDS = ("map", "policy", "condition", "start_room", "seed", "steps", "captured",
               "questions_asked", "answers", "pushes", "statements")
 
