@@ -62,18 +62,31 @@ def bench_hierarchy_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Decision time of the hierarchical policy on map A (fusion excluded)."""
-    from cnr.solve_cli import default_policy_path, load_policy_set
-    from maps import bundled_map_path
     from policies.hierarchy_bench import bench_hierarchy
+
+    world, policy_set = _map_a_policies(policies)
+    figures = bench_hierarchy(world, policy_set, n_samples=samples)
+    _emit("cnr bench hierarchy", figures, as_json)
+
+
+def _map_a_policies(policies: Path | None) -> tuple[Any, Any]:
+    """Map A and its solved policy set (``policies`` or the `cnr solve` cache); exit 2 with
+    the reason when the file is missing, stale or malformed."""
+    from cnr.solve_cli import PolicyFileError, default_policy_path, load_policy_set
+    from maps import bundled_map_path
     from policies.map_loader import load_map
+    from policies.room_policy import StalePolicyError
 
     world = load_map(bundled_map_path("mapA"))
     path = policies or default_policy_path(world)
     if not path.exists():
         typer.echo(f"error: no policy file at {path}; run `cnr solve maps/mapA.yaml`", err=True)
         raise typer.Exit(2)
-    figures = bench_hierarchy(world, load_policy_set(path, world), n_samples=samples)
-    _emit("cnr bench hierarchy", figures, as_json)
+    try:
+        return world, load_policy_set(path, world)
+    except (StalePolicyError, PolicyFileError) as e:  # the message names file and cause
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
 
 
 @bench_app.command("sim-calibration")
@@ -89,16 +102,9 @@ def bench_sim_calibration_cmd(
     from cnr.experiment.calibration import log_figures, sim_figures
     from cnr.experiment.cli import far_rooms
     from cnr.replay_log import load_log
-    from cnr.solve_cli import default_policy_path, load_policy_set
-    from maps import bundled_map_path
-    from policies.map_loader import load_map
 
-    world = load_map(bundled_map_path("mapA"))
-    path = policies or default_policy_path(world)
-    if not path.exists():
-        typer.echo(f"error: no policy file at {path}; run `cnr solve maps/mapA.yaml`", err=True)
-        raise typer.Exit(2)
-    hierarchy = load_policy_set(path, world).hierarchy(world)
+    world, policy_set = _map_a_policies(policies)
+    hierarchy = policy_set.hierarchy(world)
     real = log_figures([load_log(p) for p in bundled_logs()], world)
     with Progress(console=Console(stderr=True), transient=as_json) as bar:
         task = bar.add_task("simulated push-only and pull-only runs", total=None)

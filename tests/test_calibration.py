@@ -115,3 +115,8 @@ def test_bench_sim_calibration_needs_a_policy_file(tmp_path):
         app, ["bench", "sim-calibration", "--policies", str(tmp_path / "none.json.gz")])
     assert result.exit_code == 2
     assert "no policy file" in result.output
+    bad = tmp_path / "bad.policy.json.gz"
+    bad.write_bytes(b"not a policy")
+    result = CliRunner().invoke(app, ["bench", "hierarchy", "--policies", str(bad)])
+    assert result.exit_code == 2
+    assert str(bad) in result.output
