@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from policies.param_checks import check_numbers
+
 
 @dataclass(frozen=True, slots=True)
 class FusionParams:
@@ -45,14 +47,9 @@ class FusionParams:
     interior_walls: bool = True
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool):
-                continue
-            if not isinstance(value, int | float) or not math.isfinite(value):
-                raise ValueError(f"FusionParams.{f.name} must be a finite number, got {value!r}")
-            if value <= 0 and f.name not in ("human_error",):
-                raise ValueError(f"FusionParams.{f.name} must be positive, got {value!r}")
+        names = [f.name for f in fields(self)]
+        check_numbers(self, skip=("interior_walls",),
+                      positive=[n for n in names if n != "human_error"])
         if not 0.0 <= self.human_error < 0.5:
             raise ValueError(
                 f"FusionParams.human_error must be in [0, 0.5), got {self.human_error}"

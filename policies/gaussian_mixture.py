@@ -33,6 +33,26 @@ def log_sum_exp(a: ArrayLike, axis: int | None = None) -> FloatArray:
     return np.asarray(out + (np.squeeze(amax) if axis is None else np.squeeze(amax, axis)))
 
 
+def frozen_mixture_arrays(
+    obj: object, names: tuple[str, str, str], kind: str
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The (K,), (K,d), (K,d,d) weight, mean and covariance fields ``names`` of the frozen
+    dataclass ``obj`` as read-only float arrays, set back on it; ``ValueError`` on other
+    shapes, naming ``kind``."""
+    w, mu, s = (np.asarray(getattr(obj, n), dtype=float) for n in names)
+    if w.ndim != 1 or mu.ndim != 2 or s.ndim != 3:
+        raise ValueError(
+            f"{kind} shapes must be (K,), (K,d), (K,d,d); got {w.shape}, {mu.shape}, {s.shape}"
+        )
+    k, d = mu.shape
+    if w.shape[0] != k or s.shape != (k, d, d):
+        raise ValueError(f"inconsistent {kind} shapes {w.shape}, {mu.shape}, {s.shape}")
+    for name, arr in zip(names, (w, mu, s), strict=True):
+        arr.setflags(write=False)
+        object.__setattr__(obj, name, arr)
+    return w, mu, s
+
+
 @dataclass(frozen=True, slots=True)
 class GaussianMixture:
     """An immutable Gaussian mixture; ``log_w`` may be unnormalised."""
@@ -42,24 +62,7 @@ class GaussianMixture:
     covs: FloatArray
 
     def __post_init__(self) -> None:
-        log_w = np.asarray(self.log_w, dtype=float)
-        means = np.asarray(self.means, dtype=float)
-        covs = np.asarray(self.covs, dtype=float)
-        if log_w.ndim != 1 or means.ndim != 2 or covs.ndim != 3:
-            raise ValueError(
-                f"mixture shapes must be (K,), (K,d), (K,d,d); got "
-                f"{log_w.shape}, {means.shape}, {covs.shape}"
-            )
-        k, d = means.shape
-        if log_w.shape[0] != k or covs.shape != (k, d, d):
-            raise ValueError(
-                f"inconsistent mixture shapes {log_w.shape}, {means.shape}, {covs.shape}"
-            )
-        for arr in (log_w, means, covs):
-            arr.setflags(write=False)
-        object.__setattr__(self, "log_w", log_w)
-        object.__setattr__(self, "means", means)
-        object.__setattr__(self, "covs", covs)
+        frozen_mixture_arrays(self, ("log_w", "means", "covs"), "mixture")
 
     @property
     def size(self) -> int:

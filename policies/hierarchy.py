@@ -31,6 +31,7 @@ from policies.codebook import Statement, StatementSource, make_statement
 from policies.discrete_pomdp import DiscretePOMDP
 from policies.gaussian_mixture import FloatArray, GaussianMixture
 from policies.map_model import Map
+from policies.param_checks import check_numbers
 from policies.pbvi import AlphaPolicy, lookahead_q
 from policies.room_paths import trim_passed, waypoints
 from policies.room_policy import RoomPolicy
@@ -66,12 +67,7 @@ class HierarchyParams:
     room_belief: Literal["exact", "hard"] = "exact"
 
     def __post_init__(self) -> None:
-        for name in ("cop_std_m", "reach_m", "wall_margin_m", "room_prune_rel", "switch_margin"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"HierarchyParams.{name} must be a finite number, got {v!r}")
-            if v < 0 or (v == 0 and name == "cop_std_m"):
-                raise ValueError(f"HierarchyParams.{name} must be positive, got {v!r}")
+        check_numbers(self, skip=("room_belief",), positive=("cop_std_m",))
         if self.room_belief not in ("exact", "hard"):
             raise ValueError(
                 f"HierarchyParams.room_belief must be 'exact' or 'hard', got {self.room_belief!r}"

@@ -35,6 +35,7 @@ from policies.gaussian_mixture import FloatArray
 from policies.geometry import box_polygon, polygon_halfplanes
 from policies.map_model import Map
 from policies.observation_models import SIDE_RELATIONS, Relation, region_model
+from policies.param_checks import check_numbers
 from policies.signed_mixture import SignedMixture
 from policies.softmax import Softmax, from_halfplanes
 
@@ -108,16 +109,8 @@ class RoomPOMDPParams:
     max_mixands_per_alpha: int = 30  # 20 gave ~10% value error after reduction, 30 ~5%
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name == "transition":
-                continue
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"RoomPOMDPParams.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"RoomPOMDPParams.{f.name} must be finite, got {value!r}")
-            if value < 0 or (value == 0 and f.name != "viewcone_half_side_m"):
-                raise ValueError(f"RoomPOMDPParams.{f.name} must be positive, got {value!r}")
+        check_numbers(self, skip=("transition",), positive=[
+            f.name for f in fields(self) if f.name != "viewcone_half_side_m"])
         if not self.discount < 1.0:
             raise ValueError(f"RoomPOMDPParams.discount must be in (0, 1), got {self.discount}")
         if int(self.max_mixands_per_alpha) != self.max_mixands_per_alpha:

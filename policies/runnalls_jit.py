@@ -24,7 +24,8 @@ from policies.gaussian_mixture import FloatArray, GaussianMixture
 
 
 @njit(cache=True, inline="always")
-def _pair_cost(w, x, y, a, b, c, wld, i, j):
+def _merged(w, x, y, a, b, c, i, j):
+    """Moment-matched merge of mixands i and j: weight, mean (x, y), covariance (a, b, c)."""
     wt = w[i] + w[j]
     fi = w[i] / wt
     fj = w[j] / wt
@@ -34,6 +35,12 @@ def _pair_cost(w, x, y, a, b, c, wld, i, j):
     ma = fi * a[i] + fj * a[j] + g * dx * dx
     mb = fi * b[i] + fj * b[j] + g * dx * dy
     mc = fi * c[i] + fj * c[j] + g * dy * dy
+    return wt, fi * x[i] + fj * x[j], fi * y[i] + fj * y[j], ma, mb, mc
+
+
+@njit(cache=True, inline="always")
+def _pair_cost(w, x, y, a, b, c, wld, i, j):
+    wt, _, _, ma, mb, mc = _merged(w, x, y, a, b, c, i, j)
     det = ma * mc - mb * mb
     if det < 1e-300:
         det = 1e-300
@@ -61,19 +68,8 @@ def _greedy(w, x, y, a, b, c, target):
     for _ in range(n - target):
         i = int(np.argmin(rowmin))
         j = int(rowarg[i])
-        wt = w[i] + w[j]
-        fi = w[i] / wt
-        fj = w[j] / wt
-        dx = x[i] - x[j]
-        dy = y[i] - y[j]
-        g = fi * fj
-        a[i] = fi * a[i] + fj * a[j] + g * dx * dx
-        b[i] = fi * b[i] + fj * b[j] + g * dx * dy
-        c[i] = fi * c[i] + fj * c[j] + g * dy * dy
-        x[i] = fi * x[i] + fj * x[j]
-        y[i] = fi * y[i] + fj * y[j]
-        w[i] = wt
-        wld[i] = wt * np.log(a[i] * c[i] - b[i] * b[i])
+        w[i], x[i], y[i], a[i], b[i], c[i] = _merged(w, x, y, a, b, c, i, j)
+        wld[i] = w[i] * np.log(a[i] * c[i] - b[i] * b[i])
         alive[j] = False  # dead columns keep stale costs: every scan below checks alive
         rowmin[j] = np.inf
         best = np.inf

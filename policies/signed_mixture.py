@@ -18,7 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from policies.gaussian_mixture import FloatArray, GaussianMixture, gaussian_logpdf
+from policies.gaussian_mixture import (
+    FloatArray,
+    GaussianMixture,
+    frozen_mixture_arrays,
+    gaussian_logpdf,
+)
 from policies.reduction import reduce_mixture
 
 __all__ = [
@@ -119,23 +124,9 @@ class SignedMixture:
     covs: FloatArray
 
     def __post_init__(self) -> None:
-        w = np.asarray(self.weights, dtype=float)
-        mu = np.asarray(self.means, dtype=float)
-        s = np.asarray(self.covs, dtype=float)
-        if w.ndim != 1 or mu.ndim != 2 or s.shape != (mu.shape[0], mu.shape[1], mu.shape[1]):
-            raise ValueError(
-                f"signed mixture shapes must be (K,), (K,d), (K,d,d); got {w.shape}, "
-                f"{mu.shape}, {s.shape}"
-            )
-        if w.shape[0] != mu.shape[0]:
-            raise ValueError(f"{w.shape[0]} weights for {mu.shape[0]} means")
-        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(mu)) and np.all(np.isfinite(s))):
+        arrays = frozen_mixture_arrays(self, ("weights", "means", "covs"), "signed mixture")
+        if not all(np.all(np.isfinite(a)) for a in arrays):
             raise ValueError("signed mixture weights, means and covariances must be finite")
-        for arr in (w, mu, s):
-            arr.setflags(write=False)
-        object.__setattr__(self, "weights", w)
-        object.__setattr__(self, "means", mu)
-        object.__setattr__(self, "covs", s)
 
     @staticmethod
     def zero(dim: int) -> SignedMixture:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -50,6 +50,7 @@ from policies.fusion_params import FusionParams
 from policies.geometry import polygon_area
 from policies.map_model import Camera, Map, Pose2D
 from policies.observation_models import Relation
+from policies.param_checks import check_numbers
 from robot_agent.statement_truth import as_pose_array, as_xy, statement_holds, statement_region
 
 __all__ = ["Answer", "AnswerValue", "HumanOutput", "HumanParams", "Push", "SimulatedHuman"]
@@ -105,19 +106,10 @@ class HumanParams:
     p_push_unseen: float = 0.15
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            if f.name == "watched_cameras" or (f.name == "camera_dwell_s"
-                                                and getattr(self, f.name) is None):
-                continue
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"HumanParams.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"HumanParams.{f.name} must be finite, got {value!r}")
-            if f.name in _PROBABILITIES and not 0.0 <= value <= 1.0:
-                raise ValueError(f"HumanParams.{f.name} must be in [0, 1], got {value!r}")
-            if value < 0.0:
-                raise ValueError(f"HumanParams.{f.name} must be >= 0, got {value!r}")
+        # camera_dwell_s: None, or a positive time.
+        unset = ("camera_dwell_s",) if self.camera_dwell_s is None else ()
+        check_numbers(self, skip=("watched_cameras", *unset), positive=("camera_dwell_s",),
+                      unit_interval=_PROBABILITIES)
         cams = self.watched_cameras
         if cams is not None:
             if isinstance(cams, str) or not all(isinstance(c, str) and c for c in cams):
@@ -127,9 +119,6 @@ class HumanParams:
             if len(set(cams)) != len(cams):
                 raise ValueError(f"HumanParams.watched_cameras has duplicates: {cams!r}")
             object.__setattr__(self, "watched_cameras", tuple(cams))
-        if self.camera_dwell_s is not None and not self.camera_dwell_s > 0:
-            raise ValueError(f"HumanParams.camera_dwell_s must be positive or None, "
-                             f"got {self.camera_dwell_s!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,8 +227,8 @@ class SimulatedHuman:
             due, _, question = heapq.heappop(self._pending)
             out.append(Answer(question, self._answer(question, xy, pose, seen), due))
             self._look_at(question, xy)
-        watched = self._attend(t, xy)
-        push_seen = seen if watched is None else self._sees(watched, (float(xy[0]), float(xy[1])))
+        watched, on_watched = self._attend(t, xy)
+        push_seen = seen if watched is None else on_watched
         assert self._next_push_s is not None  # set by _advance
         while self._next_push_s <= t:
             statement = self._push(xy, pose, push_seen, watched)
@@ -257,23 +246,27 @@ class SimulatedHuman:
             return None
         return self.cameras[self._attended]
 
-    def _attend(self, t: float, xy: np.ndarray) -> Camera | None:
+    def _attend(self, t: float, xy: np.ndarray) -> tuple[Camera | None, bool]:
         """Scan on to time ``t``: stay while the watched camera shows the robber, else move to
-        the next camera every ``camera_dwell_s``."""
+        the next camera every ``camera_dwell_s``. The camera watched now (None without
+        attention) and whether it shows the robber."""
         cam = self.attended_camera
         dwell = self.params.camera_dwell_s
         if cam is None or dwell is None:
-            return None
+            return None, False
         pt = (float(xy[0]), float(xy[1]))
         if self._attend_until_s is None:
             self._attend_until_s = t + dwell
         if self._sees(cam, pt):
             self._attend_until_s = t + dwell  # tracking: the dwell restarts when it leaves
-            return cam
+            return cam, True
+        if self._attend_until_s > t:
+            return cam, False
         while self._attend_until_s <= t:
             self._attended = (self._attended + 1) % len(self.cameras)
             self._attend_until_s += dwell
-        return self.cameras[self._attended]
+        cam = self.cameras[self._attended]
+        return cam, self._sees(cam, pt)
 
     def _look_at(self, q: Statement, xy: np.ndarray) -> None:
         """Answering about a room means looking at its camera: one that shows the robber holds

@@ -48,17 +48,25 @@ _MASS_FLOOR = 1e-9
 
 
 def room_gain_nats(belief: GaussianMixture, step: StepInput, statement: Statement,
-                   truth_xy: tuple[float, float], world: Map, codebook: Codebook) -> float | None:
+                   truth_xy: tuple[float, float], world: Map, codebook: Codebook,
+                   without: GaussianMixture | None = None) -> float | None:
     """``log P(r* | step + statement) - log P(r* | step)``, r* the room holding ``truth_xy``;
-    None when the truth is in no room (a doorway's wall thickness)."""
+    None when the truth is in no room (a doorway's wall thickness). ``without``: the belief
+    after ``step`` without its statements, when the caller has it already."""
     room = world.room_at(float(truth_xy[0]), float(truth_xy[1]))
     if room is None:
         return None
     with_s = fusion_step(belief, StepInput(step.cop_pose, [statement], step.detected), codebook)
-    without = fusion_step(belief, StepInput(step.cop_pose, [], step.detected), codebook)
+    if without is None:
+        without = _without_statements(belief, step, codebook)
     p_with = exact_mass(with_s.belief, world)[room]
-    p_without = exact_mass(without.belief, world)[room]
+    p_without = exact_mass(without, world)[room]
     return math.log(max(p_with, _MASS_FLOOR)) - math.log(max(p_without, _MASS_FLOOR))
+
+
+def _without_statements(belief: GaussianMixture, step: StepInput,
+                        codebook: Codebook) -> GaussianMixture:
+    return fusion_step(belief, StepInput(step.cop_pose, [], step.detected), codebook).belief
 
 
 @dataclass
@@ -98,16 +106,20 @@ class _Tally:
             if len(pts) > 1:
                 out.extend(np.linalg.norm(np.diff(np.asarray(pts, float), axis=0), axis=1))
 
-    def statement(self, world: Map, codebook: Codebook, belief: GaussianMixture,
-                  step: StepInput, s: Statement, truth_xy: tuple[float, float],
-                  params: FusionParams) -> None:
-        gain = room_gain_nats(belief, step, s, truth_xy, world, codebook)
-        if gain is not None:
-            self.gains[s.source.value].append(gain)
-        if s.source is StatementSource.PUSH:
-            self.push_polarity.append(s.positive)
-        self.truths[s.source.value].append(
-            statement_holds(world, s, truth_xy, step.cop_pose, params))
+    def statements(self, world: Map, codebook: Codebook, belief: GaussianMixture,
+                   step: StepInput, truth_xy: tuple[float, float], params: FusionParams) -> None:
+        """Value and judge each statement of ``step``, fused alone into ``belief``."""
+        if not step.statements:
+            return
+        without = _without_statements(belief, step, codebook)
+        for s in step.statements:
+            gain = room_gain_nats(belief, step, s, truth_xy, world, codebook, without)
+            if gain is not None:
+                self.gains[s.source.value].append(gain)
+            if s.source is StatementSource.PUSH:
+                self.push_polarity.append(s.positive)
+            self.truths[s.source.value].append(
+                statement_holds(world, s, truth_xy, step.cop_pose, params))
 
     def figures(self) -> dict[str, Any]:
         def mean(v: Sequence[float | bool]) -> float | None:
@@ -165,9 +177,9 @@ def log_figures(logs: Sequence[ReplayLog], world: Map,
                 said.append((k, s.source.value, s.positive))
                 if s.source == source:
                     tally.rates[log.condition][0] += 1
-                if step.robber_pose is not None and step_in.cop_pose is not None:
-                    truth = (step.robber_pose[0], step.robber_pose[1])
-                    tally.statement(world, codebook, belief, step_in, s, truth, params)
+            if step.robber_pose is not None and step_in.cop_pose is not None:
+                truth = (step.robber_pose[0], step.robber_pose[1])
+                tally.statements(world, codebook, belief, step_in, truth, params)
             belief = fusion_step(belief, step_in, codebook).belief
         tally.first(log.condition, said)
     return tally.figures()
@@ -179,10 +191,8 @@ class _MeasuredEpisode(Episode):
     tally: _Tally
 
     def _fuse(self, step: StepInput) -> GaussianMixture:
-        truth = (self.robber.x_m, self.robber.y_m)
-        for s in step.statements:
-            self.tally.statement(self.world, self.codebook, self.belief, step, s, truth,
-                                 self.params.fusion)
+        self.tally.statements(self.world, self.codebook, self.belief, step,
+                              (self.robber.x_m, self.robber.y_m), self.params.fusion)
         return super()._fuse(step)
 
 

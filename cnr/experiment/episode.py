@@ -23,6 +23,7 @@ from policies.fusion import StepInput, fusion_step, initial_belief
 from policies.fusion_params import FusionParams
 from policies.gaussian_mixture import GaussianMixture, moments
 from policies.map_model import Map
+from policies.param_checks import check_numbers
 from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
 from robot_agent.sim_world import (
     CopSim,
@@ -73,21 +74,11 @@ class EpisodeParams:
     record_trace: bool = True
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name in ("robber_mode", "human", "fusion", "record_trace"):
-                continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise ValueError(f"EpisodeParams.{f.name} must be a finite number, got {v!r}")
-            if f.name.endswith("_prob") and not 0.0 <= v <= 1.0:
-                raise ValueError(f"EpisodeParams.{f.name} must be in [0, 1], got {v!r}")
-            if v < 0:
-                raise ValueError(f"EpisodeParams.{f.name} must be >= 0, got {v!r}")
-        for name in ("dt_s", "physics_dt_s", "robber_speed_mps", "cop_v_max_mps",
-                     "cop_omega_max_rps", "view_range_m", "view_half_fov_rad"):
-            v = getattr(self, name)
-            if not v > 0:
-                raise ValueError(f"EpisodeParams.{name} must be positive, got {v!r}")
+        check_numbers(
+            self, skip=("robber_mode", "human", "fusion", "record_trace"),
+            positive=("dt_s", "physics_dt_s", "robber_speed_mps", "cop_v_max_mps",
+                      "cop_omega_max_rps", "view_range_m", "view_half_fov_rad"),
+            unit_interval=[f.name for f in fields(self) if f.name.endswith("_prob")])
         if not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ValueError(f"EpisodeParams.max_steps must be an integer >= 1, "
                              f"got {self.max_steps!r}")
