@@ -100,7 +100,7 @@ def bench_sim_calibration_cmd(
     """The simulated world and operator against the real mapA logs, figure by figure."""
     from cnr.bench_fusion import bundled_logs
     from cnr.experiment.calibration import log_figures, sim_figures
-    from cnr.experiment.cli import far_rooms
+    from cnr.experiment.cli import default_start_rooms
     from cnr.replay_log import load_log
 
     world, policy_set = _map_a_policies(policies)
@@ -108,7 +108,7 @@ def bench_sim_calibration_cmd(
     real = log_figures([load_log(p) for p in bundled_logs()], world)
     with Progress(console=Console(stderr=True), transient=as_json) as bar:
         task = bar.add_task("simulated push-only and pull-only runs", total=None)
-        sim = sim_figures(world, hierarchy, far_rooms(world), seeds,
+        sim = sim_figures(world, hierarchy, default_start_rooms(world), seeds,
                           progress=lambda d, t: bar.update(task, completed=d, total=t))
     if as_json:
         _emit("cnr bench sim-calibration", {"logs": real, "sim": sim}, True)

@@ -245,6 +245,25 @@ def test_cli_runs_and_rejects_bad_input(map_a, tmp_path):
     assert len(rooms) == 3 and cop_room not in rooms
 
 
+def test_default_start_rooms_are_the_papers(map_a):
+    """Section IV started the robber in the library, study and kitchen on map A (as the
+    bundled logs do); a map the paper did not run falls back to the farthest rooms."""
+    from dataclasses import replace
+
+    from cnr.bench_fusion import bundled_logs
+    from cnr.experiment.cli import default_start_rooms, far_rooms
+    from cnr.replay_log import load_log
+
+    assert default_start_rooms(map_a) == ["library", "study", "kitchen"]
+    logged = set()
+    for path in bundled_logs():
+        first = next(s for s in load_log(path).steps if s.robber_pose is not None)
+        logged.add(map_a.room_at(first.robber_pose[0], first.robber_pose[1]))
+    assert logged == {"library", "study", "kitchen"}
+    other = replace(map_a, name="unnamed")
+    assert default_start_rooms(other) == far_rooms(other)
+
+
 class _RankedRooms:
     """A stand-in for the hierarchical policy: stays put, ranks the room questions in map
     order, and honours ``n_questions`` as HierarchicalPolicy.decide does."""

@@ -28,8 +28,24 @@ from cnr.experiment.episode import CONDITIONS, EpisodeParams
 from policies.map_model import Map
 from policies.room_paths import waypoints
 
-#: Default number of robber start rooms (the paper used three on map A).
+#: Default number of robber start rooms on a map the paper did not run (it used three on A).
 N_START_ROOMS = 3
+#: The robber start rooms of the paper's experiments (Section IV: "the Library, the Study,
+#: and the Kitchen" on map A; "the Billiard Room and the Study" on map C), which are also
+#: where the robber starts in the bundled mapA logs.
+PAPER_START_ROOMS: dict[str, tuple[str, ...]] = {
+    "mapA": ("library", "study", "kitchen"),
+    "mapC": ("billiard room", "study"),
+}
+
+
+def default_start_rooms(world: Map) -> list[str]:
+    """The paper's start rooms on the paper's maps (when the map still has those rooms),
+    else the :data:`N_START_ROOMS` rooms farthest from the cop (:func:`far_rooms`)."""
+    paper = PAPER_START_ROOMS.get(world.name, ())
+    if paper and all(r in world.room_names() for r in paper):
+        return list(paper)
+    return far_rooms(world)
 
 
 def far_rooms(world: Map, n: int = N_START_ROOMS) -> list[str]:
@@ -85,7 +101,8 @@ def experiment(
     seeds: Annotated[int, typer.Option(help="Seeds per (condition, start room).")] = 50,
     workers: Annotated[int, typer.Option(help="Worker processes.")] = 2,
     start_rooms: Annotated[str | None, typer.Option(
-        help="Comma-separated robber start rooms (default: the 3 farthest from the cop).")
+        help="Comma-separated robber start rooms (default: the paper's on its maps, else the "
+             "3 farthest from the cop).")
     ] = None,
     max_steps: Annotated[int, typer.Option(help="Steps before a run counts as a miss.")] = 300,
     policies: Annotated[Path | None, typer.Option(
@@ -114,7 +131,7 @@ def experiment(
     except (MapError, OSError, ValueError) as e:
         _fail(console, f"--map {map_path}: {e}")
         raise
-    rooms = _split(start_rooms) or far_rooms(world)
+    rooms = _split(start_rooms) or default_start_rooms(world)
     conds = _split(conditions) or []
     bases = _split(baselines) or []
     try:
