@@ -18,8 +18,12 @@ from policies.geometry import points_in_convex
 from policies.map_model import Map, Pose2D
 
 __all__ = [
-    "as_pose_array", "as_xy", "statement_holds", "statement_holds_at", "statement_region",
+    "as_pose_array", "as_xy", "flip_distance_m", "statement_holds", "statement_holds_at",
+    "statement_region",
 ]
+
+#: An edge whose midpoint, moved this far outward, lies in no room is an outer wall [m].
+_OUTSIDE_PROBE_M = 0.02
 
 
 def as_xy(robber_xy: ArrayLike, field: str = "robber_xy") -> np.ndarray:
@@ -95,3 +99,38 @@ def statement_holds_at(
     else:
         inside = points_in_convex(region, pts)
     return inside if statement.positive else ~inside
+
+
+def flip_distance_m(
+    world: Map,
+    statement: Statement,
+    robber_xy: ArrayLike,
+    cop_pose: Pose2D | ArrayLike | None,
+    params: FusionParams | None = None,
+) -> float:
+    """How far the robber is from where the statement's truth flips [m].
+
+    Outside the region ``R``: the distance to ``R``. Inside: the distance to ``R``'s nearest
+    edge that the robber could cross, that is not an outer wall of the building (an edge
+    whose midpoint, just outside ``R``, lies in no room): a robber by the outside wall of the
+    study is not near leaving it. ``inf`` when ``R`` is empty (the truth never flips) or has
+    no crossable edge.
+    """
+    xy = as_xy(robber_xy)
+    region = statement_region(world, statement, cop_pose, params)
+    if len(region) < 3:
+        return float("inf")
+    a = region
+    b = np.roll(region, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(
+        np.einsum("ij,ij->i", ab, ab), 1e-18), 0.0, 1.0)
+    dist = np.linalg.norm(a + t[:, None] * ab - xy, axis=1)
+    if not points_in_convex(region, xy[None, :])[0]:
+        return float(dist.min())
+    # Counter-clockwise polygon: the outward normal of edge (dx, dy) is (dy, -dx).
+    normal = np.stack([ab[:, 1], -ab[:, 0]], axis=1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
+    probe = (a + b) / 2 + _OUTSIDE_PROBE_M * normal
+    crossable = np.array([world.room_at(float(x), float(y)) is not None for x, y in probe])
+    return float(dist[crossable].min()) if crossable.any() else float("inf")

@@ -50,8 +50,17 @@ def test_log_figures_count_what_the_logs_hold(map_a, log_paths):
                    if any(o.startswith("Is ") for o in s["observations"]))
               for r in raw if r["condition"] == "pull_only"]
     assert figs["first_answer_step_mean"] == pytest.approx(np.mean(firsts))
-    for key in ("pushes_true", "answers_true"):
+    for key in ("pushes_true", "answers_true", "answers_true_near_edge",
+                "answers_true_far_from_edge", "yes_answers_true"):
         assert 0.0 <= figs[key] <= 1.0
+    # The near and far shares split the answers: their weighted mean is the whole share.
+    assert min(figs["answers_true_near_edge"], figs["answers_true_far_from_edge"]) <= (
+        figs["answers_true"]) <= max(figs["answers_true_near_edge"],
+                                     figs["answers_true_far_from_edge"])
+    # "Is ...?True" is a yes: the real yes answers were right less often than the answers
+    # overall (most questions name an empty room, so a yes is most often a mistake).
+    yes = sum(o.startswith("Is ") and o.endswith("True") for o in judged)
+    assert yes > 0 and figs["yes_answers_true"] < figs["answers_true"]
     assert figs["robber_room_changes_per_100_steps"] > 0
 
 

@@ -12,7 +12,12 @@ from policies.fusion_params import FusionParams
 from policies.geometry import polygon_area
 from policies.map_model import Map, MapObject, Pose2D
 from policies.observation_models import SIDE_RELATIONS, Relation
-from robot_agent.statement_truth import statement_holds, statement_holds_at, statement_region
+from robot_agent.statement_truth import (
+    flip_distance_m,
+    statement_holds,
+    statement_holds_at,
+    statement_region,
+)
 
 PARAMS = FusionParams()
 
@@ -214,3 +219,27 @@ def test_truth_agrees_with_the_soft_likelihood(map_a: Map) -> None:
     # 70 of mapA's 90 bindable statements are checked for non-vacuity; this guards the filter.
     assert informative >= 60, (informative, bound)
     assert confident_090 > 10_000  # rooms and negations give many points above 0.9
+
+
+def test_flip_distance_skips_outer_walls(map_a: Map) -> None:
+    """The study is the box [-3.5, 1] x [-2.5, -0.5]; its south wall is the building's."""
+    study = make_statement(map_a, True, Relation.INSIDE, "study")
+    # Inside, 0.1 m from the outer wall: the nearest edge it could cross is the hallway's,
+    # 1.9 m north (the dining room and library walls are 2.25 m away).
+    assert flip_distance_m(map_a, study, (-1.25, -2.4), None) == pytest.approx(1.9)
+    assert flip_distance_m(map_a, study, (0.8, -1.0), None) == pytest.approx(0.2)  # library
+    # Outside, in the hallway: straight to the study's edge; the negation flips in the same place.
+    assert flip_distance_m(map_a, study, (-1.25, 0.0), None) == pytest.approx(0.5)
+    not_study = make_statement(map_a, False, Relation.INSIDE, "study")
+    assert flip_distance_m(map_a, not_study, (-1.25, 0.0), None) == pytest.approx(0.5)
+
+
+def test_flip_distance_of_an_empty_region_is_infinite(map_a: Map) -> None:
+    book = Codebook(map_a, FusionParams())
+    for obj in map_a.objects:
+        for rel in SIDE_RELATIONS:
+            s = make_statement(map_a, True, rel, obj.name)
+            if len(book.region(s, None)) < 3:
+                assert flip_distance_m(map_a, s, obj.centroid_xy, None) == float("inf")
+                return
+    pytest.skip("every object side of map A has a region")

@@ -12,6 +12,10 @@ The same figures for the real runs (the logs) and for simulated runs of the hier
 - ``pushes_negative``: the share of pushes that say where the robber is not;
 - ``pushes_true``, ``answers_true``: the share of statements that hold for the true position
   (``robot_agent.statement_truth``, crisp regions);
+- ``answers_true_near_edge``, ``answers_true_far_from_edge``: ``answers_true`` for answers
+  given with the robber within ``NEAR_EDGE_M`` of where the answer's truth flips, and further
+  (``robot_agent.statement_truth.flip_distance_m``): whether the operator errs where a camera's
+  view is ambiguous or anywhere; ``yes_answers_true``: the share of "yes" answers that hold;
 - ``first_positive_push_step_mean`` (push-only runs), ``first_answer_step_mean`` (pull-only
   runs): the policy step of a run's first positive push ("it is in / in front of ...") and of
   its first answer, over the runs that have one: how soon the human first places the robber
@@ -41,10 +45,12 @@ from policies.fusion_params import FusionParams
 from policies.gaussian_mixture import GaussianMixture
 from policies.map_model import Map
 from policies.room_probability import exact_mass
-from robot_agent.statement_truth import statement_holds
+from robot_agent.statement_truth import flip_distance_m, statement_holds
 
 #: Below this a room's probability counts as this (a log of zero would be -inf).
 _MASS_FLOOR = 1e-9
+#: An answer counts as given near the edge of its region within this distance [m].
+NEAR_EDGE_M = 1.0
 
 
 def room_gain_nats(belief: GaussianMixture, step: StepInput, statement: Statement,
@@ -82,6 +88,8 @@ class _Tally:
     rates: dict[str, list[int]] = field(default_factory=lambda: defaultdict(lambda: [0, 0]))
     first_steps: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
     push_polarity: list[bool] = field(default_factory=list)  # positive?
+    # Each answer: (true?, near the edge of its region?, a "yes"?).
+    answer_truths: list[tuple[bool, bool, bool]] = field(default_factory=list)
 
     def first(self, condition: str, steps: Sequence[tuple[int, str, bool]]) -> None:
         """``steps``: (policy step, source, positive) of a run's statements, in order."""
@@ -118,8 +126,12 @@ class _Tally:
                 self.gains[s.source.value].append(gain)
             if s.source is StatementSource.PUSH:
                 self.push_polarity.append(s.positive)
-            self.truths[s.source.value].append(
-                statement_holds(world, s, truth_xy, step.cop_pose, params))
+            holds = statement_holds(world, s, truth_xy, step.cop_pose, params)
+            self.truths[s.source.value].append(holds)
+            if s.source is StatementSource.PULL:
+                d = flip_distance_m(world, s, truth_xy, step.cop_pose, params)
+                # A fused answer is the question, negated by a "no": "yes" iff positive.
+                self.answer_truths.append((holds, d < NEAR_EDGE_M, s.positive))
 
     def figures(self) -> dict[str, Any]:
         def mean(v: Sequence[float | bool]) -> float | None:
@@ -147,6 +159,10 @@ class _Tally:
                                 if self.push_polarity else None),
             "pushes_true": mean(self.truths[push]),
             "answers_true": mean(self.truths[pull]),
+            "answers_true_near_edge": mean([t for t, near, _ in self.answer_truths if near]),
+            "answers_true_far_from_edge": mean(
+                [t for t, near, _ in self.answer_truths if not near]),
+            "yes_answers_true": mean([t for t, _, yes in self.answer_truths if yes]),
             "first_positive_push_step_mean": mean(self.first_steps["push"]),
             "first_answer_step_mean": mean(self.first_steps["answer"]),
             "pushes": len(self.truths[push]),
