@@ -32,7 +32,10 @@ class FusionParams:
     # Cop footprint treated as a box of this side [m] (Turtlebot ~0.35 m).
     cop_size_m: float = 0.4
     # Probability that a person's statement or answer is wrong (the paper saw mistakes).
-    human_error: float = 0.1
+    # Measured on the mapA logs: 13 of their 80 statements are false against the true track
+    # (5 of 36 pushes, 8 of 44 answers), and replaying the 12 logs scores best near 0.15
+    # (mean log density -3.632, against -3.645 at 0.1 and -3.664 at 0.25).
+    human_error: float = 0.15
     # Viewcone: range [m], half field of view [rad] (Kinect-class camera ~57 deg), the chance
     # of detecting a robber that is inside it, and its edge steepness [1/m].
     viewcone_range_m: float = 1.5

@@ -42,7 +42,7 @@ class UpperParams:
     p_stay: float = 0.8
     p_detect: float = 0.3
     p_false_detect: float = 0.01
-    human_error: float = 0.1
+    human_error: float = 0.15  # FusionParams.human_error: the fusion's own answer model
     p_no_answer: float = 0.3
     reward_found: float = 10.0
     search_cost: float = 1.0

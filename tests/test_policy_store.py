@@ -75,7 +75,7 @@ def test_stale_map_digest_is_refused(map_a: Map, stored: dict[str, Any]) -> None
         ({"room_params": RoomPOMDPParams(step_m=0.6)},
          r"room/fusion parameter room.step_m differs \(file 0.5, now 0.6\)"),
         ({"fusion_params": FusionParams(human_error=0.2)},
-         r"parameter fusion.human_error differs \(file 0.1, now 0.2\)"),
+         r"parameter fusion.human_error differs \(file 0.15, now 0.2\)"),
     ],
 )
 def test_stale_parameters_are_named(map_a: Map, stored: dict[str, Any], kwargs: dict[str, Any],

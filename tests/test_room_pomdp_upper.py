@@ -154,7 +154,15 @@ def test_a_yes_answer_and_a_detection_move_the_belief(map_a: Map) -> None:
     k = rooms.index("kitchen")
     a = action_index(rooms, "study", "kitchen")
     after, _ = belief_update(m, b, a, observation_index(False, "yes"))
-    assert after[k] > 0.5 and after.argmax() == k
+    # By hand: predict through the room graph, then weigh the kitchen by (1 - e) : e, the
+    # search of the study (no detection) by (1 - p_detect) there, 1 - p_false elsewhere.
+    e, params = UpperParams().human_error, UpperParams()
+    pred = b @ room_transition(map_a, params.p_stay)
+    lik = np.where(np.arange(len(rooms)) == k, 1 - e, e) * np.where(
+        np.arange(len(rooms)) == rooms.index("study"), 1 - params.p_detect,
+        1 - params.p_false_detect)
+    np.testing.assert_allclose(after, pred * lik / (pred * lik).sum(), rtol=1e-12)
+    assert after.argmax() == k and after[k] > 2.5 * b[k]
     after, _ = belief_update(m, b, action_index(rooms, "kitchen", "study"),
                              observation_index(True, None))
     assert after.argmax() == k
