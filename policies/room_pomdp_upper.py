@@ -39,8 +39,11 @@ class UpperParams:
     harder to search); give a mapping or pairs, stored as sorted pairs so the value is frozen.
     """
 
-    p_stay: float = 0.8
-    p_detect: float = 0.3
+    # Per policy step, as the hierarchy is asked at every step; both measured on the mapA logs
+    # (cnr bench sim-calibration): the robber changed rooms 36 times in 526 steps, and the
+    # 12 runs ended in capture after 125 steps with cop and robber in the same room.
+    p_stay: float = 0.93
+    p_detect: float = 0.1
     p_false_detect: float = 0.01
     human_error: float = 0.15  # FusionParams.human_error: the fusion's own answer model
     p_no_answer: float = 0.3

@@ -62,6 +62,11 @@ def test_log_figures_count_what_the_logs_hold(map_a, log_paths):
     yes = sum(o.startswith("Is ") and o.endswith("True") for o in judged)
     assert yes > 0 and figs["yes_answers_true"] < figs["answers_true"]
     assert figs["robber_room_changes_per_100_steps"] > 0
+    # The upper POMDP's per-step rates are these figures, rounded.
+    from policies.room_pomdp_upper import UpperParams
+
+    assert figs["robber_room_stay_per_step"] == pytest.approx(UpperParams().p_stay, abs=0.005)
+    assert figs["capture_per_same_room_step"] == pytest.approx(UpperParams().p_detect, abs=0.005)
 
 
 def test_room_gain_is_the_change_in_the_true_rooms_log_probability(map_a):

@@ -71,7 +71,7 @@ def test_stale_map_digest_is_refused(map_a: Map, stored: dict[str, Any]) -> None
     ("kwargs", "message"),
     [
         ({"upper_params": UpperParams(p_stay=0.7)},
-         r"upper parameter upper.p_stay differs \(file 0.8, now 0.7\)"),
+         r"upper parameter upper.p_stay differs \(file 0.93, now 0.7\)"),
         ({"room_params": RoomPOMDPParams(step_m=0.6)},
          r"room/fusion parameter room.step_m differs \(file 0.5, now 0.6\)"),
         ({"fusion_params": FusionParams(human_error=0.2)},

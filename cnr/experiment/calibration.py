@@ -16,6 +16,10 @@ The same figures for the real runs (the logs) and for simulated runs of the hier
   given with the robber within ``NEAR_EDGE_M`` of where the answer's truth flips, and further
   (``robot_agent.statement_truth.flip_distance_m``): whether the operator errs where a camera's
   view is ambiguous or anywhere; ``yes_answers_true``: the share of "yes" answers that hold;
+- ``robber_room_stay_per_step``, ``capture_per_same_room_step``: the chance per step that the
+  robber stays in its room, and the captures per step spent in the robber's room (a run's
+  capture over its steps with cop and robber in the same room; every logged run ended in a
+  capture): the per-step rates of the upper POMDP's ``p_stay`` and ``p_detect``;
 - ``first_positive_push_step_mean`` (push-only runs), ``first_answer_step_mean`` (pull-only
   runs): the policy step of a run's first positive push ("it is in / in front of ...") and of
   its first answer, over the runs that have one: how soon the human first places the robber
@@ -88,6 +92,7 @@ class _Tally:
     rates: dict[str, list[int]] = field(default_factory=lambda: defaultdict(lambda: [0, 0]))
     first_steps: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
     push_polarity: list[bool] = field(default_factory=list)  # positive?
+    same_room: list[int] = field(default_factory=lambda: [0, 0])  # [captures, steps]
     # Each answer: (true?, near the edge of its region?, a "yes"?).
     answer_truths: list[tuple[bool, bool, bool]] = field(default_factory=list)
 
@@ -113,6 +118,16 @@ class _Tally:
         for pts, out in ((cop_xy, self.cop_steps_m), (robber_xy, self.robber_steps_m)):
             if len(pts) > 1:
                 out.extend(np.linalg.norm(np.diff(np.asarray(pts, float), axis=0), axis=1))
+
+    def co_location(self, world: Map,
+                    pairs: Sequence[tuple[tuple[float, float], tuple[float, float]]],
+                    captured: bool) -> None:
+        """``pairs``: (cop xy, robber xy) of a run's steps with both known."""
+        self.same_room[0] += int(captured)
+        for cop, robber in pairs:
+            room = world.room_at(float(robber[0]), float(robber[1]))
+            self.same_room[1] += room is not None and room == world.room_at(
+                float(cop[0]), float(cop[1]))
 
     def statements(self, world: Map, codebook: Codebook, belief: GaussianMixture,
                    step: StepInput, truth_xy: tuple[float, float], params: FusionParams) -> None:
@@ -151,6 +166,11 @@ class _Tally:
             "robber_room_changes_per_100_steps": (
                 100.0 * self.room_changes[0] / self.room_changes[1]
                 if self.room_changes[1] else None),
+            "robber_room_stay_per_step": (
+                1.0 - self.room_changes[0] / self.room_changes[1]
+                if self.room_changes[1] else None),
+            "capture_per_same_room_step": (
+                self.same_room[0] / self.same_room[1] if self.same_room[1] else None),
             "pushes_per_step": rate("push_only"),
             "answers_per_step": rate("pull_only"),
             "push_gain_nats": mean(self.gains[push]),
@@ -184,6 +204,8 @@ def log_figures(logs: Sequence[ReplayLog], world: Map,
         belief = initial_belief(world, params.initial_mixands)
         tally.track(world, [s.cop_pose[:2] for s in log.steps if s.cop_pose is not None],
                     [s.robber_pose[:2] for s in log.steps if s.robber_pose is not None])
+        tally.co_location(world, [(s.cop_pose[:2], s.robber_pose[:2]) for s in log.steps
+                                  if s.cop_pose is not None and s.robber_pose is not None], True)
         source = _SOURCE_OF.get(log.condition)
         if source is not None:
             tally.rates[log.condition][1] += len(log.steps)
@@ -234,6 +256,8 @@ def sim_figures(world: Map, hierarchy: Any, start_rooms: Sequence[str], seeds: i
                 result = ep.run()
                 tally.track(world, [r.cop_pose[:2] for r in result.trace],
                             [r.robber_xy for r in result.trace])
+                tally.co_location(world, [(r.cop_pose[:2], r.robber_xy) for r in result.trace],
+                                  result.captured)
                 tally.first(condition, [(r.step, r.source, r.positive)
                                         for r in result.statements])
                 counted = result.pushes if source == StatementSource.PUSH else result.answers
