@@ -14,7 +14,8 @@ from numpy.typing import ArrayLike
 
 from policies.codebook import Codebook, Statement
 from policies.fusion_params import FusionParams
-from policies.geometry import points_in_convex
+from policies.geometry import points_in_convex, polygon_halfplanes
+from policies.map_geometry import point_segment_distance
 from policies.map_model import Map, Pose2D
 
 __all__ = [
@@ -120,17 +121,12 @@ def flip_distance_m(
     region = statement_region(world, statement, cop_pose, params)
     if len(region) < 3:
         return float("inf")
-    a = region
-    b = np.roll(region, -1, axis=0)
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(
-        np.einsum("ij,ij->i", ab, ab), 1e-18), 0.0, 1.0)
-    dist = np.linalg.norm(a + t[:, None] * ab - xy, axis=1)
+    ends = list(zip(region, np.roll(region, -1, axis=0), strict=True))
+    p = (float(xy[0]), float(xy[1]))
+    dist = np.array([point_segment_distance(p, tuple(a), tuple(b)) for a, b in ends])
     if not points_in_convex(region, xy[None, :])[0]:
         return float(dist.min())
-    # Counter-clockwise polygon: the outward normal of edge (dx, dy) is (dy, -dx).
-    normal = np.stack([ab[:, 1], -ab[:, 0]], axis=1)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
-    probe = (a + b) / 2 + _OUTSIDE_PROBE_M * normal
+    normals, _ = polygon_halfplanes(region)  # edge i runs from vertex i to i + 1
+    probe = [(a + b) / 2 + _OUTSIDE_PROBE_M * n for (a, b), n in zip(ends, normals, strict=True)]
     crossable = np.array([world.room_at(float(x), float(y)) is not None for x, y in probe])
     return float(dist[crossable].min()) if crossable.any() else float("inf")

@@ -160,15 +160,13 @@ class _Tally:
             return n / steps if steps else None
 
         push, pull = StatementSource.PUSH.value, StatementSource.PULL.value
+        n_changes, n_steps = self.room_changes
+        change = n_changes / n_steps if n_steps else None  # the robber's room, per step
         return {
             "cop_step_m_median": median(self.cop_steps_m),
             "robber_step_m_median": median(self.robber_steps_m),
-            "robber_room_changes_per_100_steps": (
-                100.0 * self.room_changes[0] / self.room_changes[1]
-                if self.room_changes[1] else None),
-            "robber_room_stay_per_step": (
-                1.0 - self.room_changes[0] / self.room_changes[1]
-                if self.room_changes[1] else None),
+            "robber_room_changes_per_100_steps": None if change is None else 100.0 * change,
+            "robber_room_stay_per_step": None if change is None else 1.0 - change,
             "capture_per_same_room_step": (
                 self.same_room[0] / self.same_room[1] if self.same_room[1] else None),
             "pushes_per_step": rate("push_only"),
