@@ -190,9 +190,17 @@ def tab(stack: Stack) -> Iterator[Tab]:
         stack.sessions.clear()
 
 
-def open_panel(stack: Stack, tab: Tab, sid: str) -> Any:
-    """Log in with ``?token=`` (as the demo prints) and pick the session on the index page."""
+def open_panel(stack: Stack, tab: Tab, sid: str, defer_captures: bool = True) -> Any:
+    """Log in with ``?token=`` (as the demo prints) and pick the session on the index page.
+
+    The simulated cop reports the robber whenever it sees it, and the capture dialog is modal:
+    with ``defer_captures`` the panel answers it with Escape ("not now", the detection stays
+    pending and nothing is stored) whenever it would block a step of a test about something else.
+    """
     page = tab.page
+    if defer_captures:
+        page.add_locator_handler(page.locator("dialog.capture[open]"),
+                                 lambda: page.keyboard.press("Escape"))
     page.goto(f"/?token={OP}")
     page.locator(f'tr[data-session="{sid}"] a').click()
     page.wait_for_url(f"**/operator.html?session={sid}")
@@ -312,7 +320,7 @@ def test_composer_offers_only_valid_statements(stack: Stack, tab: Tab) -> None:
 
 def test_capture_confirmed(stack: Stack, tab: Tab) -> None:
     sid = stack.new_session()
-    page = open_panel(stack, tab, sid)
+    page = open_panel(stack, tab, sid, defer_captures=False)
     x_m, y_m = 2.5, -1.5
     det = wire.Detection(robot_id=COP_ID, stamp_s=time.time(), target_x_m=x_m, target_y_m=y_m,
                          confidence=0.9)
@@ -331,6 +339,33 @@ def test_capture_confirmed(stack: Stack, tab: Tab) -> None:
     cap = stack.events(sid, "capture")
     assert len(cap) == 1 and cap[0].payload["detection_seq"] == seq
     assert math.isclose(cap[0].payload["x_m"], shown["x_m"])
+    tab.check_console()
+
+
+def test_capture_deferred_with_escape(stack: Stack, tab: Tab) -> None:
+    # Escape is "not now": the dialog closes, nothing is stored, the detection stays pending,
+    # and the same detection does not come straight back (a new one does).
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid, defer_captures=False)
+
+    def report(x_m: float) -> None:
+        det = wire.Detection(robot_id=COP_ID, stamp_s=time.time(), target_x_m=x_m,
+                             target_y_m=-1.5, confidence=0.9)
+        stack.zenoh.put(wire.detection_key(SITE, COP_ID), wire.encode(det))
+
+    report(2.5)
+    page.wait_for_selector("dialog.capture[open]", timeout=10000)
+    seq = int(page.get_attribute("dialog.capture", "data-seq") or -1)
+    page.keyboard.press("Escape")
+    page.wait_for_selector("dialog.capture", state="hidden")
+    pending = [d["seq"] for d in stack.api.get(f"/sessions/{sid}/detections").json()]
+    assert seq in pending
+    assert stack.events(sid, "detection_confirmed") == []
+    assert stack.events(sid, "detection_rejected") == []
+    report(3.0)
+    page.wait_for_function(f"() => document.querySelector('dialog.capture').open"
+                           f" && Number(document.querySelector('dialog.capture').dataset.seq)"
+                           f" > {seq}", timeout=10000)
     tab.check_console()
 
 

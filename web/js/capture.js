@@ -24,9 +24,12 @@ export class CaptureDialog {
       const b = ev.target.closest("button[data-decide]");
       if (b) this.decide(b.dataset.decide === "confirm");
     });
-    // Escape closes a modal dialog: treat it as "not now", the detection stays pending.
-    dialog.addEventListener("cancel", () => {
+    // Escape closes a modal dialog: treat it as "not now", the detection stays pending. On
+    // "close", not "cancel": Chrome may close without a cancel event when Escape is pressed
+    // again without a user activation in between, and the dialog would come straight back.
+    dialog.addEventListener("close", () => {
       if (this.current) this.decided.add(this.current.seq);
+      this.current = null;
     });
   }
 
