@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any
@@ -119,6 +120,47 @@ def bench_sim_calibration_cmd(
     for key in real:
         table.add_row(key, *(_fmt(v) for v in (real[key], sim[key])))
     Console().print(table)
+
+
+@bench_app.command("pull-ceiling")
+def bench_pull_ceiling_cmd(
+    policies: Annotated[
+        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
+    ] = None,
+    seeds: Annotated[int, typer.Option(min=1, help="Runs per variant and start room.")] = 30,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+    as_json: JsonOpt = False,
+) -> None:
+    """Robot pull with oracle questions, a perfect operator and faster answers, against push."""
+    from cnr.experiment.agents import PolicyFileLoader
+    from cnr.experiment.cli import default_start_rooms
+    from cnr.experiment.pull_ceiling import run_pull_ceiling
+    from cnr.solve_cli import default_policy_path
+
+    world, _ = _map_a_policies(policies)  # exits with the reason on a missing or stale file
+    loader = PolicyFileLoader(str(policies or default_policy_path(world)))
+    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+        task = bar.add_task("pull-ceiling runs", total=None)
+        figures = run_pull_ceiling(
+            world, default_start_rooms(world), seeds, loader, workers,
+            progress=lambda d, t: bar.update(task, completed=d, total=t))
+    if as_json:
+        _emit("cnr bench pull-ceiling", figures, True)
+        return
+    table = Table(title=f"cnr bench pull-ceiling ({world.name}, {seeds} seeds per start room)")
+    for col in ("variant", "mean steps", "95% CI", "capture rate", "answers/step"):
+        table.add_column(col, justify="left" if col == "variant" else "right")
+    for name, f in figures["variants"].items():
+        table.add_row(name, f"{f['mean_steps']:.1f}", "[{:.1f}, {:.1f}]".format(*f["ci95"]),
+                      f"{f['capture_rate']:.3f}", _fmt(f["answers_per_step"]))
+    Console(width=None if sys.stdout.isatty() else 140).print(table)
+    table = Table(title="paired differences in steps (negative: the first is faster)")
+    for col in ("pair", "mean", "95% CI", "pairs"):
+        table.add_column(col, justify="left" if col == "pair" else "right")
+    for name, d in figures["paired"].items():
+        table.add_row(name, f"{d['mean_diff_steps']:+.1f}",
+                      "[{:+.1f}, {:+.1f}]".format(*d["ci95"]), str(d["pairs"]))
+    Console(width=None if sys.stdout.isatty() else 140).print(table)
 
 
 def _fmt(value: Any) -> str:

@@ -25,8 +25,10 @@ from rich.table import Table
 
 from cnr.experiment.agents import AGENTS, BASELINES, HIERARCHY, PolicyFileLoader, room_tour
 from cnr.experiment.episode import CONDITIONS, EpisodeParams
+from cnr.experiment.overrides import apply_overrides
 from policies.map_model import Map
 from policies.room_paths import waypoints
+from robot_agent.sim_human import HumanParams
 
 #: Default number of robber start rooms on a map the paper did not run (it used three on A).
 N_START_ROOMS = 3
@@ -62,6 +64,18 @@ def far_rooms(world: Map, n: int = N_START_ROOMS) -> list[str]:
     rooms = [r for r in room_tour(world, here or world.room_names()[0]) if r != here]
     order = sorted(rooms, key=lambda r: (-route_m(r), world.room_names().index(r)))
     return sorted(order[:n], key=world.room_names().index)
+
+
+def human_params(world: Map, assignments: list[str]) -> HumanParams:
+    """The default simulated operator with ``--human KEY=VALUE`` settings applied; watched
+    cameras are checked against ``world`` here, not in every worker."""
+    params = apply_overrides(HumanParams(), assignments, "--human")
+    names = [c.name for c in world.cameras]
+    unknown = [c for c in params.watched_cameras or () if c not in names]
+    if unknown:
+        raise ValueError(f"--human watched_cameras: unknown cameras {unknown} on map "
+                         f"{world.name!r}; cameras: {names}")
+    return params
 
 
 def _split(value: str | None) -> list[str] | None:
@@ -118,6 +132,11 @@ def experiment(
         help="Robber motion: goal (wanders between objects, like the testbed's) or random.",
     )] = "goal",
     seed: Annotated[int, typer.Option(help="Entropy of every run's seed sequence.")] = 0,
+    human: Annotated[list[str] | None, typer.Option(
+        help="Simulated operator setting KEY=VALUE (a HumanParams field, e.g. p_correct=1 or "
+             "answer_delay_s=3); repeat for several.")] = None,
+    oracle_questions: Annotated[bool, typer.Option(
+        help="Diagnostic ceiling: each step first asks about the robber's true room.")] = False,
 ) -> None:
     """Run the paper's four input conditions and the baselines on simulated worlds."""
     from cnr.experiment.runner import run_experiment
@@ -135,7 +154,9 @@ def experiment(
     conds = _split(conditions) or []
     bases = _split(baselines) or []
     try:
-        params = EpisodeParams(max_steps=max_steps, robber_mode=robber_mode)
+        params = EpisodeParams(max_steps=max_steps, robber_mode=robber_mode,
+                               oracle_room_question=oracle_questions,
+                               human=human_params(world, human or []))
     except ValueError as e:
         _fail(console, str(e))
         raise

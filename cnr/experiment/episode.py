@@ -18,11 +18,12 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from cnr.experiment.agents import Agent
-from policies.codebook import Codebook, Statement, StatementSource
+from policies.codebook import Codebook, Statement, StatementSource, make_statement
 from policies.fusion import StepInput, fusion_step, initial_belief
 from policies.fusion_params import FusionParams
 from policies.gaussian_mixture import GaussianMixture, moments
 from policies.map_model import Map
+from policies.observation_models import Relation
 from policies.param_checks import check_numbers
 from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
 from robot_agent.sim_world import (
@@ -72,10 +73,18 @@ class EpisodeParams:
     human: HumanParams = field(default_factory=HumanParams)
     fusion: FusionParams = field(default_factory=FusionParams)
     record_trace: bool = True
+    # A diagnostic ceiling, not a robot: every step, the first question put to the human is
+    # "Is the robber inside <the room it is really in>?", before the agent's own questions.
+    # It measures how much better questions could make robot pull (cnr bench pull-ceiling).
+    oracle_room_question: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.oracle_room_question, bool):
+            raise ValueError(f"EpisodeParams.oracle_room_question must be true or false, "
+                             f"got {self.oracle_room_question!r}")
         check_numbers(
-            self, skip=("robber_mode", "human", "fusion", "record_trace"),
+            self, skip=("robber_mode", "human", "fusion", "record_trace",
+                        "oracle_room_question"),
             positive=("dt_s", "physics_dt_s", "robber_speed_mps", "cop_v_max_mps",
                       "cop_omega_max_rps", "view_range_m", "view_half_fov_rad"),
             unit_interval=[f.name for f in fields(self) if f.name.endswith("_prob")])
@@ -200,7 +209,14 @@ class Episode:
         self.cop.set_waypoints(list(decision.path_xy))
         if self.human is None or self.condition not in _PULL:
             return
-        for q in decision.questions:
+        questions = decision.questions
+        if self.params.oracle_room_question:
+            room = self.world.room_at(self.robber.x_m, self.robber.y_m)
+            if room is not None:
+                truth = make_statement(self.world, True, Relation.INSIDE, room,
+                                       StatementSource.PULL)
+                questions = (truth, *(q for q in questions if q != truth))
+        for q in questions:
             if self.human.pending() >= self.params.max_outstanding:
                 break
             last = self._asked_at.get(q)

@@ -14,7 +14,7 @@ import json
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +181,7 @@ def _cell(results: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[st
     }
 
 
-def _paired(a: Sequence[EpisodeResult], b: Sequence[EpisodeResult],
+def paired_difference(a: Sequence[EpisodeResult], b: Sequence[EpisodeResult],
             rng: np.random.Generator) -> dict[str, Any]:
     """Mean of ``steps(a) - steps(b)`` over runs sharing (start room, seed), with its CI."""
     kb = {(r.start_room, r.seed): r.steps for r in b}
@@ -212,11 +212,12 @@ def summarize(world: Map, results: Sequence[EpisodeResult], condition_policy: st
     for a, b in (("both", "push_only"), ("pull_only", "push_only"),
                  ("push_only", "no_human"), ("both", "pull_only")):
         if a in conds and b in conds:
-            pairs[f"{a} - {b}"] = _paired(conds[a], conds[b], rng)
+            pairs[f"{a} - {b}"] = paired_difference(conds[a], conds[b], rng)
     ref = conds.get(baseline_condition)
     for b, rs in bases.items():
         if ref is not None:
-            pairs[f"{condition_policy}:{baseline_condition} - {b}"] = _paired(ref, rs, rng)
+            key = f"{condition_policy}:{baseline_condition} - {b}"
+            pairs[key] = paired_difference(ref, rs, rng)
     summary["paired"] = pairs
     return summary
 
@@ -259,6 +260,9 @@ def run_experiment(world: Map, seeds: int, start_rooms: Sequence[str],
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     results = execute(world, specs, params, entropy, workers, policy_loader, progress)
     summary = summarize(world, results, condition_policy, baseline_condition, params.max_steps)
+    # What the runs were made with: the simulated operator, and the diagnostic question oracle.
+    summary["human"] = asdict(params.human)
+    summary["oracle_room_question"] = params.oracle_room_question
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
