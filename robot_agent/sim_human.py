@@ -99,7 +99,8 @@ class HumanParams:
     watched_cameras: tuple[str, ...] | None = None
     # Time on each camera while scanning for the robber [s]; None: all cameras at once. With
     # p_push_unseen, fitted to the real push-only runs: 28% of pushes negative (logs: 10/36)
-    # and the first push that places the robber at step 9.6 (logs: 11, 30 and 7).
+    # and the first push that places the robber at step 9.2 on average (logs: 11, 30 and 7,
+    # median 11; cnr bench sim-calibration's first_positive_push_step_mean).
     camera_dwell_s: float | None = 3.0
     # Chance that a push falling due while the robber is out of view is made (a "not inside"
     # statement), else the human keeps quiet and keeps looking.
