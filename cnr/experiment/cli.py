@@ -172,6 +172,9 @@ def experiment(
             _fail(console, str(e))
     console.print(f"map {world.name}: start rooms {rooms}, {seeds} seeds, conditions {conds}, "
                   f"baselines {bases}, {workers} worker(s)")
+    if human or oracle_questions:
+        console.print(f"operator: {', '.join(human or []) or 'default'}"
+                      + ("; oracle questions (a diagnostic ceiling)" if oracle_questions else ""))
     t0 = time.perf_counter()
     with Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TimeRemainingColumn(), console=console) as bar:
