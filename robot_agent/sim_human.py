@@ -117,6 +117,9 @@ class HumanParams:
                 raise ValueError(
                     f"HumanParams.watched_cameras must be a tuple of camera names, got {cams!r}"
                 )
+            if not cams:
+                raise ValueError("HumanParams.watched_cameras names no camera (None: all of "
+                                 "them)")
             if len(set(cams)) != len(cams):
                 raise ValueError(f"HumanParams.watched_cameras has duplicates: {cams!r}")
             object.__setattr__(self, "watched_cameras", tuple(cams))
@@ -214,6 +217,10 @@ class SimulatedHuman:
     def pending(self) -> int:
         """Questions asked and not yet answered."""
         return len(self._pending)
+
+    def is_pending(self, question: Statement) -> bool:
+        """Whether ``question`` was asked and its answer has not come yet."""
+        return any(q == question for _, _, q in self._pending)
 
     def poll(
         self, t_s: float, robber_xy: ArrayLike, cop_pose: Pose2D | ArrayLike | None

@@ -1,5 +1,5 @@
-"""Operator overrides (``--human KEY=VALUE``), the question oracle, and ``cnr bench
-pull-ceiling``'s grid. Fast: the greedy questioner stands in for the solved hierarchy."""
+"""The question oracle, ``cnr bench pull-ceiling``'s grid and ``cnr experiment --human``.
+Fast: the greedy questioner stands in for the solved hierarchy."""
 
 from __future__ import annotations
 
@@ -9,44 +9,8 @@ import pytest
 
 from cnr.experiment.agents import GreedyRoom
 from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds
-from cnr.experiment.overrides import apply_overrides
 from cnr.experiment.pull_ceiling import PAIRS, VARIANTS, Variant, run_pull_ceiling
 from policies.codebook import StatementSource, make_statement
-from robot_agent.sim_human import HumanParams
-
-
-def test_overrides_read_each_field_as_its_type():
-    p = apply_overrides(HumanParams(), [
-        "p_correct=1", "answer_delay_s=3", "camera_dwell_s=none",
-        "watched_cameras=study camera; hallway camera"], "--human")
-    assert p.p_correct == 1.0 and p.answer_delay_s == 3.0 and p.camera_dwell_s is None
-    assert p.watched_cameras == ("study camera", "hallway camera")
-    assert p.p_no_answer == HumanParams().p_no_answer  # untouched fields keep their defaults
-    assert apply_overrides(EpisodeParams(), ["max_steps=7"]).max_steps == 7
-    assert apply_overrides(EpisodeParams(), ["record_trace=false"]).record_trace is False
-
-
-@pytest.mark.parametrize(("item", "match"), [
-    ("p_correct", "expected KEY=VALUE"),
-    ("=1", "expected KEY=VALUE"),
-    ("p_corect=1", "unknown field 'p_corect'; fields: p_correct, "),
-    ("p_correct=high", "p_correct='high': not a number"),
-    ("p_correct=nan", "not a finite number"),
-    ("p_correct=none", "p_correct cannot be unset"),
-    ("p_correct=2", r"HumanParams.p_correct must be in \[0, 1\], got 2.0"),
-    ("answer_delay_s=-1", "HumanParams.answer_delay_s must be positive or zero"),
-])
-def test_bad_overrides_name_what_is_wrong(item, match):
-    with pytest.raises(ValueError, match=match) as err:
-        apply_overrides(HumanParams(), [item], "--human")
-    assert str(err.value).startswith("--human")
-
-
-def test_bad_whole_number_and_flag():
-    with pytest.raises(ValueError, match=r"max_steps='2\.5': not a whole number"):
-        apply_overrides(EpisodeParams(), ["max_steps=2.5"])
-    with pytest.raises(ValueError, match="record_trace='maybe': not true or false"):
-        apply_overrides(EpisodeParams(), ["record_trace=maybe"])
 
 
 def _truth_question(world, ep):
@@ -65,10 +29,25 @@ def test_oracle_asks_about_the_true_room_first(map_a):
     # The greedy questioner asks about the likeliest rooms but the one it searches: at the
     # start the big kitchen and study, not the library, where the robber is.
     assert _truth_question(map_a, plain) not in {e[2] for e in plain.human._pending}
-    # No human to ask: the oracle changes nothing.
+    # Push only: the human is never asked anything, oracle or not.
     quiet = Episode(map_a, GreedyRoom(map_a, ask_rooms=2), "push_only", "kitchen", seeds,
                     EpisodeParams(oracle_room_question=True))
     assert quiet.human is not None and quiet.human.pending() == 0
+
+
+def test_oracle_is_asked_again_without_cooldown(map_a):
+    # Answers at once: the oracle question is back in the queue at the next step, within
+    # the 10 s cooldown that keeps the agent's own questions from repeating.
+    from robot_agent.sim_human import HumanParams
+
+    p = EpisodeParams(oracle_room_question=True, max_steps=8, confirm_prob=0.0,
+                      human=HumanParams(answer_delay_s=0.0))
+    ep = Episode(map_a, GreedyRoom(map_a), "pull_only", "kitchen", EpisodeSeeds.derive(0, 1, 0),
+                 p)
+    assert p.question_cooldown_s > p.max_steps * p.dt_s
+    r = ep.run()
+    assert r.questions_asked >= 6  # GreedyRoom asks nothing itself: these are the oracle's
+    assert all(s.relation == "inside" and s.source == "pull" for s in r.statements)
 
 
 def test_oracle_answers_say_yes_more_often(map_a):

@@ -284,7 +284,7 @@ def test_every_push_binds_in_the_codebook(
      ("p_no_answer_unknown", 2.0), ("answer_delay_s", -1.0), ("push_rate_per_s", math.inf),
      ("p_push_wrong", "often"), ("p_push_negative", True), ("p_push_object", -1),
      ("p_push_cop", 1.01), ("watched_cameras", "study camera"),
-     ("watched_cameras", ("study camera", "study camera"))],
+     ("watched_cameras", ("study camera", "study camera")), ("watched_cameras", ())],
 )
 def test_invalid_params_name_the_field(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):

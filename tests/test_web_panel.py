@@ -358,8 +358,14 @@ def test_capture_deferred_with_escape(stack: Stack, tab: Tab) -> None:
     seq = int(page.get_attribute("dialog.capture", "data-seq") or -1)
     page.keyboard.press("Escape")
     page.wait_for_selector("dialog.capture", state="hidden")
-    pending = [d["seq"] for d in stack.api.get(f"/sessions/{sid}/detections").json()]
-    assert seq in pending
+    pending = stack.api.get(f"/sessions/{sid}/detections").json()
+    assert seq in [d["seq"] for d in pending]
+    # The same detections again (as a refresh brings them): the deferred one stays closed.
+    # Only the deferred one: the simulated cop may have reported a newer one meanwhile.
+    deferred = [d for d in pending if d["seq"] <= seq]
+    assert page.evaluate("(ds) => { window.cnrPanel.capture.show(ds);"
+                         " return document.querySelector('dialog.capture').open; }",
+                         deferred) is False
     assert stack.events(sid, "detection_confirmed") == []
     assert stack.events(sid, "detection_rejected") == []
     report(3.0)

@@ -73,9 +73,10 @@ class EpisodeParams:
     human: HumanParams = field(default_factory=HumanParams)
     fusion: FusionParams = field(default_factory=FusionParams)
     record_trace: bool = True
-    # A diagnostic ceiling, not a robot: every step, the first question put to the human is
-    # "Is the robber inside <the room it is really in>?", before the agent's own questions.
-    # It measures how much better questions could make robot pull (cnr bench pull-ceiling).
+    # A diagnostic ceiling, not a robot: "Is the robber inside <the room it is really in>?"
+    # goes before the agent's own questions whenever a slot is free (max_outstanding) and it
+    # is not already waiting, with no cooldown. It measures how much better questions could
+    # make robot pull with the same number of answers (cnr bench pull-ceiling).
     oracle_room_question: bool = False
 
     def __post_init__(self) -> None:
@@ -210,18 +211,23 @@ class Episode:
         if self.human is None or self.condition not in _PULL:
             return
         questions = decision.questions
+        oracle: Statement | None = None
         if self.params.oracle_room_question:
             room = self.world.room_at(self.robber.x_m, self.robber.y_m)
             if room is not None:
-                truth = make_statement(self.world, True, Relation.INSIDE, room,
-                                       StatementSource.PULL)
-                questions = (truth, *(q for q in questions if q != truth))
+                oracle = make_statement(self.world, True, Relation.INSIDE, room,
+                                        StatementSource.PULL)
+                questions = (oracle, *(q for q in questions if q != oracle))
         for q in questions:
             if self.human.pending() >= self.params.max_outstanding:
                 break
-            last = self._asked_at.get(q)
-            if last is not None and t_s - last < self.params.question_cooldown_s:
-                continue
+            if q == oracle:  # no cooldown: asked again as soon as its answer is in
+                if self.human.is_pending(q):
+                    continue
+            else:
+                last = self._asked_at.get(q)
+                if last is not None and t_s - last < self.params.question_cooldown_s:
+                    continue
             self.human.ask(q, t_s)
             self._asked_at[q] = t_s
             self.questions_asked += 1

@@ -5,10 +5,12 @@ The paper found robot pull faster than human push; with the operator calibrated 
 logs (``cnr bench sim-calibration``) our pull-only runs are not. This separates the two things
 that could be short: the robot's questions and the operator's answers.
 
-- ``oracle_questions``: each step's first question is about the robber's true room
-  (``EpisodeParams.oracle_room_question``), the best a question could be;
-- ``perfect_operator``: every answer and every push the operator gives is right
-  (``p_correct = 1``, ``p_push_wrong = 0``), for push only as well, to compare like with like;
+- ``oracle_questions``: "is it in <the robber's true room>?" goes first whenever a question
+  slot is free, with no cooldown (``EpisodeParams.oracle_room_question``): the best question,
+  with as many answers as the agent's own questions get;
+- ``perfect_operator``: an operator who never slips (``p_correct = 1``, ``p_push_wrong = 0``),
+  for push only as well, to compare like with like. They still report what the cameras show:
+  a robber in a corner no camera sees is "not there", and what no camera can tell is guessed;
 - ``fast_answers``: answers come twice as fast (``answer_delay_s`` halved);
 - ``ceiling``: all three at once.
 
@@ -101,11 +103,14 @@ def run_pull_ceiling(world: Map, start_rooms: Sequence[str], seeds: int,
             world, seeds, start_rooms, [v.condition], [], workers, None, step,
             params=v.params(base), policy_loader=policy_loader, condition_policy=policy,
             plots=False).runs
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    def rng(label: str) -> np.random.Generator:
+        # One stream per figure: an interval does not depend on which others were computed.
+        return np.random.default_rng([BOOTSTRAP_SEED, *label.encode()])
+
     return {"map": world.name, "start_rooms": list(start_rooms), "seeds": seeds,
             "policy": policy,
-            "variants": {name: _figures(runs, rng) for name, runs in results.items()},
-            "paired": {f"{a} - {b}": paired_difference(results[a], results[b], rng)
+            "variants": {name: _figures(runs, rng(name)) for name, runs in results.items()},
+            "paired": {f"{a} - {b}": paired_difference(results[a], results[b], rng(f"{a}-{b}"))
                        for a, b in PAIRS if a in results and b in results}}
 
 

@@ -182,7 +182,7 @@ def _cell(results: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[st
 
 
 def paired_difference(a: Sequence[EpisodeResult], b: Sequence[EpisodeResult],
-            rng: np.random.Generator) -> dict[str, Any]:
+                      rng: np.random.Generator) -> dict[str, Any]:
     """Mean of ``steps(a) - steps(b)`` over runs sharing (start room, seed), with its CI."""
     kb = {(r.start_room, r.seed): r.steps for r in b}
     d = [r.steps - kb[(r.start_room, r.seed)] for r in a if (r.start_room, r.seed) in kb]

@@ -27,7 +27,10 @@ export class CaptureDialog {
     // Escape closes a modal dialog: treat it as "not now", the detection stays pending. On
     // "close", not "cancel": Chrome may close without a cancel event when Escape is pressed
     // again without a user activation in between, and the dialog would come straight back.
+    // The event comes as a queued task: if show() re-opened the dialog for a newer detection
+    // in between, this close is stale and must not defer the detection now shown.
     dialog.addEventListener("close", () => {
+      if (this.dialog.open) return;
       if (this.current) this.decided.add(this.current.seq);
       this.current = null;
     });
