@@ -14,8 +14,9 @@ Section III-C, "Hierarchy and Question Lists", and Algorithm 1).
    ``b_r`` the robber mixture re-weighted by each mixand's mass inside the room, gives the
    move and the object questions (Algorithm 1: value every alpha, sort).
 4. Questions: "Is the robber inside the <room>?" for the ask rooms, and the room policy's
-   object questions, merged (see :func:`merge_questions`). An unanswered question is a null
-   observation: the caller fuses nothing for it.
+   object questions, merged (see :func:`merge_questions`; object questions count for as much
+   as the search room's probability). An unanswered question is a null observation: the
+   caller fuses nothing for it.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ class Decision:
 
 
 def merge_questions(
-    room: list[tuple[Statement, str, float]], obj: list[tuple[Statement, str, float]], n: int
+    room: list[tuple[Statement, str, float]], obj: list[tuple[Statement, str, float]], n: int,
+    object_room_prob: float = 1.0,
 ) -> tuple[RankedQuestion, ...]:
     """Top ``n`` distinct questions of two lists valued on different scales.
 
@@ -110,10 +112,18 @@ def merge_questions(
     co-location rewards) share neither unit nor offset, and each is only meaningful relative
     to its own alternatives. Each list is therefore mapped to its normalised advantage
     ``u = (v - v_best) / (v_best - v_worst)`` in [-1, 0] (0 when all are equal): invariant to
-    either policy's scale and offset, 0 for each list's best, -1 for its worst. Questions are
-    sorted by ``u``; ties go to room questions (the upper level decides first), so the two
-    bests come first, as the paper asks one room and one object question per step.
+    either policy's scale and offset, 0 for each list's best, -1 for its worst.
+
+    The room policy values its questions as if the robber were in its room. It is there with
+    probability ``p = object_room_prob`` (the room belief of the search room); otherwise every
+    answer to an object question is just "no". So the object questions' advantages are
+    lowered by ``1 - p``. Questions are then sorted by ``u``, and ties go to room questions
+    (the upper level decides first). At ``p = 1`` the two bests come first, as the paper asks
+    one room and one object question per step. With the robber's room in doubt, the room
+    questions go first.
     """
+    if not 0.0 <= object_room_prob <= 1.0:
+        raise ValueError(f"object_room_prob must be in [0, 1], got {object_room_prob!r}")
     ranked: list[RankedQuestion] = []
     lists: tuple[tuple[list[tuple[Statement, str, float]], Kind], ...] = (
         (room, "room"), (obj, "object"))
@@ -122,8 +132,9 @@ def merge_questions(
             continue
         vals = np.array([v for _, _, v in items])
         best, spread = float(vals.max()), float(vals.max() - vals.min())
+        shift = 0.0 if kind == "room" else 1.0 - object_room_prob
         for st, text, v in items:
-            u = (v - best) / spread if spread > 0 else 0.0
+            u = ((v - best) / spread if spread > 0 else 0.0) - shift
             ranked.append(RankedQuestion(st, text, float(u), kind, float(v)))
     order = sorted(range(len(ranked)), key=lambda i: -ranked[i].value)  # stable: rooms first
     out: list[RankedQuestion] = []
@@ -312,7 +323,8 @@ class HierarchicalPolicy:
         return Decision(
             search_room=search, ask_room=ask, cop_room=cop_room, waypoint_xy=path_xy[0],
             path_xy=path_xy, move=move,
-            questions=merge_questions(room_qs, obj_qs, int(n_questions)),
+            questions=merge_questions(room_qs, obj_qs, int(n_questions),
+                                      float(b_room[s])),
             room_belief=tuple((r, float(p)) for r, p in zip(rooms, b_room, strict=True)),
         )
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.codebook import ReferenceKind, StatementSource
+from policies.codebook import ReferenceKind, Statement, StatementSource, make_statement
 from policies.gaussian_mixture import GaussianMixture
 from policies.hierarchy import Decision, HierarchicalPolicy, HierarchyParams, merge_questions
 from policies.hierarchy_bench import bench_hierarchy
@@ -159,6 +159,30 @@ def test_merge_is_invariant_to_each_policys_scale(map_a: Map, hier: Hierarchical
     # (v - best) / spread after an affine map: equal up to rounding of 1e3-scaled values.
     np.testing.assert_allclose([q.value for q in a], [q.value for q in b], atol=1e-9)
     assert merge_questions(rooms, objs, 0) == ()
+
+
+def test_object_questions_count_for_their_rooms_probability(map_a: Map) -> None:
+    def mk(rel: str, ref: str) -> Statement:
+        return make_statement(map_a, True, rel, ref, StatementSource.PULL)
+
+    rooms = [(mk("inside", r), r, v) for r, v in
+             (("study", 3.0), ("kitchen", 2.0), ("library", 1.5), ("hallway", 1.0))]
+    objs = [(mk("in front of", "desk"), "desk", 0.7), (mk("behind", "desk"), "behind", 0.2)]
+
+    def order(p: float) -> list[str]:
+        return [q.text for q in merge_questions(rooms, objs, 10, p)]
+
+    # Sure of the room: the paper's one room and one object question first.
+    assert order(1.0)[:2] == ["study", "desk"]
+    # Half sure: the best object question (advantage 0 - 0.5) after the room questions at
+    # -0.5 or better (study 0, kitchen -0.5: a tie goes to the room), before library (-0.75).
+    assert order(0.5) == ["study", "kitchen", "desk", "library", "hallway", "behind"]
+    # The robber surely elsewhere: every room question first.
+    assert order(0.0)[:4] == ["study", "kitchen", "library", "hallway"]
+    q = {x.text: x for x in merge_questions(rooms, objs, 10, 0.5)}
+    assert q["desk"].value == pytest.approx(-0.5) and q["desk"].raw_value == 0.7
+    with pytest.raises(ValueError, match="object_room_prob must be in"):
+        merge_questions(rooms, objs, 3, 1.5)
 
 
 def test_bad_inputs_give_clear_errors(map_a: Map, hier: HierarchicalPolicy,
