@@ -48,7 +48,9 @@ def check_questions(d: Decision, n: int) -> None:
     for q in d.questions:
         assert q.statement.positive and q.statement.source is StatementSource.PULL
         assert q.kind == ("room" if q.statement.kind is ReferenceKind.ROOM else "object")
-        assert -1.0 <= q.value <= 0.0  # normalised advantage
+        # Normalised advantage in [-1, 0]; object questions lowered by at most 1 more (the
+        # chance that the robber is not in their room).
+        assert (-1.0 if q.kind == "room" else -2.0) <= q.value <= 0.0
 
 
 @settings(max_examples=25, deadline=None)
