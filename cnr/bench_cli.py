@@ -52,13 +52,14 @@ def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+PoliciesOpt = Annotated[
+    Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
+]
 
 
 @bench_app.command("hierarchy")
 def bench_hierarchy_cmd(
-    policies: Annotated[
-        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
-    ] = None,
+    policies: PoliciesOpt = None,
     samples: Annotated[int, typer.Option(min=1)] = 400,
     as_json: JsonOpt = False,
 ) -> None:
@@ -92,9 +93,7 @@ def _map_a_policies(policies: Path | None) -> tuple[Any, Any]:
 
 @bench_app.command("sim-calibration")
 def bench_sim_calibration_cmd(
-    policies: Annotated[
-        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
-    ] = None,
+    policies: PoliciesOpt = None,
     seeds: Annotated[int, typer.Option(min=1, help="Simulated runs per condition and room.")] = 10,
     as_json: JsonOpt = False,
 ) -> None:
@@ -124,9 +123,7 @@ def bench_sim_calibration_cmd(
 
 @bench_app.command("pull-ceiling")
 def bench_pull_ceiling_cmd(
-    policies: Annotated[
-        Path | None, typer.Option(help="Policy file (default: the `cnr solve` cache for map A).")
-    ] = None,
+    policies: PoliciesOpt = None,
     seeds: Annotated[int, typer.Option(min=1, help="Runs per variant and start room.")] = 30,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
     as_json: JsonOpt = False,
@@ -147,20 +144,21 @@ def bench_pull_ceiling_cmd(
     if as_json:
         _emit("cnr bench pull-ceiling", figures, True)
         return
+    console = Console(width=None if sys.stdout.isatty() else 140)
     table = Table(title=f"cnr bench pull-ceiling ({world.name}, {seeds} seeds per start room)")
     for col in ("variant", "mean steps", "95% CI", "capture rate", "answers/step"):
         table.add_column(col, justify="left" if col == "variant" else "right")
     for name, f in figures["variants"].items():
         table.add_row(name, f"{f['mean_steps']:.1f}", "[{:.1f}, {:.1f}]".format(*f["ci95"]),
                       f"{f['capture_rate']:.3f}", _fmt(f["answers_per_step"]))
-    Console(width=None if sys.stdout.isatty() else 140).print(table)
+    console.print(table)
     table = Table(title="paired differences in steps (negative: the first is faster)")
     for col in ("pair", "mean", "95% CI", "pairs"):
         table.add_column(col, justify="left" if col == "pair" else "right")
     for name, d in figures["paired"].items():
         table.add_row(name, f"{d['mean_diff_steps']:+.1f}",
                       "[{:+.1f}, {:+.1f}]".format(*d["ci95"]), str(d["pairs"]))
-    Console(width=None if sys.stdout.isatty() else 140).print(table)
+    console.print(table)
 
 
 def _fmt(value: Any) -> str:

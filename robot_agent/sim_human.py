@@ -53,7 +53,8 @@ from policies.observation_models import Relation
 from policies.param_checks import check_numbers
 from robot_agent.statement_truth import as_pose_array, as_xy, statement_holds, statement_region
 
-__all__ = ["Answer", "AnswerValue", "HumanOutput", "HumanParams", "Push", "SimulatedHuman"]
+__all__ = ["Answer", "AnswerValue", "HumanOutput", "HumanParams", "Push", "SimulatedHuman",
+           "watched_cameras"]
 
 # Smallest region a push may name [m^2]: about the robber's footprint (a 0.35 m Turtlebot).
 _MIN_REGION_M2 = 0.1
@@ -125,6 +126,20 @@ class HumanParams:
             object.__setattr__(self, "watched_cameras", tuple(cams))
 
 
+def watched_cameras(world: Map, params: HumanParams) -> tuple[Camera, ...]:
+    """The cameras of ``world`` that ``params`` watches; ``ValueError`` naming any it does
+    not have."""
+    names = [c.name for c in world.cameras]
+    wanted = params.watched_cameras if params.watched_cameras is not None else names
+    unknown = [c for c in wanted if c not in names]
+    if unknown:
+        raise ValueError(
+            f"HumanParams.watched_cameras: unknown cameras {unknown} on map {world.name!r}; "
+            f"cameras: {names}"
+        )
+    return tuple(c for c in world.cameras if c.name in wanted)
+
+
 @dataclass(frozen=True, slots=True)
 class Answer:
     """The human's reply to ``question``: "yes" (it holds), "no", or None (no answer)."""
@@ -166,15 +181,7 @@ class SimulatedHuman:
         self._rng = rng
         self._sees = sees
         self._fusion = fusion if fusion is not None else FusionParams()
-        names = [c.name for c in world.cameras]
-        wanted = params.watched_cameras if params.watched_cameras is not None else names
-        unknown = [c for c in wanted if c not in names]
-        if unknown:
-            raise ValueError(
-                f"HumanParams.watched_cameras: unknown cameras {unknown} on map {world.name!r}; "
-                f"cameras: {names}"
-            )
-        self.cameras = tuple(c for c in world.cameras if c.name in wanted)
+        self.cameras = watched_cameras(world, params)
         self.watched_rooms = tuple(dict.fromkeys(c.room for c in self.cameras))
         self._pending: list[tuple[float, int, Statement]] = []
         self._seq = 0

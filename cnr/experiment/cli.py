@@ -28,7 +28,7 @@ from cnr.experiment.episode import CONDITIONS, EpisodeParams
 from cnr.experiment.overrides import apply_overrides
 from policies.map_model import Map
 from policies.room_paths import waypoints
-from robot_agent.sim_human import HumanParams
+from robot_agent.sim_human import HumanParams, watched_cameras
 
 #: Default number of robber start rooms on a map the paper did not run (it used three on A).
 N_START_ROOMS = 3
@@ -70,11 +70,10 @@ def human_params(world: Map, assignments: list[str]) -> HumanParams:
     """The default simulated operator with ``--human KEY=VALUE`` settings applied; watched
     cameras are checked against ``world`` here, not in every worker."""
     params = apply_overrides(HumanParams(), assignments, "--human")
-    names = [c.name for c in world.cameras]
-    unknown = [c for c in params.watched_cameras or () if c not in names]
-    if unknown:
-        raise ValueError(f"--human watched_cameras: unknown cameras {unknown} on map "
-                         f"{world.name!r}; cameras: {names}")
+    try:
+        watched_cameras(world, params)
+    except ValueError as e:
+        raise ValueError(f"--human: {e}") from None
     return params
 
 

@@ -28,7 +28,12 @@ import numpy as np
 
 from cnr.experiment.agents import HIERARCHY
 from cnr.experiment.episode import EpisodeParams, EpisodeResult
-from cnr.experiment.runner import BOOTSTRAP_SEED, bootstrap_ci, paired_difference, run_experiment
+from cnr.experiment.runner import (
+    BOOTSTRAP_SEED,
+    cell_figures,
+    paired_difference,
+    run_experiment,
+)
 from policies.map_model import Map
 
 
@@ -71,15 +76,10 @@ PAIRS: tuple[tuple[str, str], ...] = (
 
 
 def _figures(runs: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[str, Any]:
-    steps = [r.steps for r in runs]
-    total = sum(steps)
-    return {
-        "mean_steps": float(np.mean(steps)),
-        "ci95": bootstrap_ci(steps, rng),
-        "capture_rate": float(np.mean([r.captured for r in runs])),
-        "answers_per_step": sum(r.answers for r in runs) / total if total else None,
-        "runs": len(runs),
-    }
+    """The experiment's figures of a cell, and the answers the operator gave per step."""
+    total = sum(r.steps for r in runs)
+    return {**cell_figures(runs, rng),
+            "answers_per_step": sum(r.answers for r in runs) / total if total else None}
 
 
 def run_pull_ceiling(world: Map, start_rooms: Sequence[str], seeds: int,

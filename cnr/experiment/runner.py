@@ -165,7 +165,7 @@ def bootstrap_ci(values: Sequence[float], rng: np.random.Generator,
     return [float(lo), float(hi)]
 
 
-def _cell(results: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[str, Any]:
+def cell_figures(results: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[str, Any]:
     steps = [r.steps for r in results]
     return {
         "mean_steps": float(np.mean(steps)) if steps else float("nan"),
@@ -205,8 +205,8 @@ def summarize(world: Map, results: Sequence[EpisodeResult], condition_policy: st
         "baseline_condition": baseline_condition,
         "max_steps": max_steps,
         "ci_method": CI_METHOD,
-        "conditions": {c: _cell(rs, rng) for c, rs in conds.items()},
-        "baselines": {b: _cell(rs, rng) for b, rs in bases.items()},
+        "conditions": {c: cell_figures(rs, rng) for c, rs in conds.items()},
+        "baselines": {b: cell_figures(rs, rng) for b, rs in bases.items()},
     }
     pairs: dict[str, Any] = {}
     for a, b in (("both", "push_only"), ("pull_only", "push_only"),
