@@ -116,5 +116,6 @@ def run_bench(
     }
 
 
-def bundled_logs() -> list[Path]:
-    return sorted((Path(__file__).parent / "data" / "logs" / "mapA").glob("*.json"))
+def bundled_logs(map_name: str = "mapA") -> list[Path]:
+    """The real runs bundled for ``map_name`` (none for a map the testbed did not log)."""
+    return sorted((Path(__file__).parent / "data" / "logs" / map_name).glob("*.json"))

@@ -9,7 +9,7 @@ import itertools
 import sys
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -196,8 +196,44 @@ def experiment(
             table.add_row(name if group == "conditions" else f"baseline {name}",
                           f"{s['mean_steps']:.1f}", f"[{lo:.1f}, {hi:.1f}]",
                           f"{s['capture_rate']:.2f}", str(s["runs"]))
-    Console(width=None if sys.stdout.isatty() else 120).print(table)
+    out_console = Console(width=None if sys.stdout.isatty() else 120)
+    out_console.print(table)
+    for t in real_logs_tables(result.summary.get("real_logs")):
+        out_console.print(t)
     console.print(f"wrote {out}/runs.csv, summary.json and plots in {elapsed:.0f} s")
+
+
+def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
+    """The real runs against draws of the simulation in their design (``summary.json``'s
+    ``real_logs``, :mod:`cnr.experiment.log_contrast`); none when there are no logs."""
+    if not real:
+        return []
+    if "error" in real:
+        t = Table(title="real logs: not compared")
+        t.add_column("reason")
+        t.add_row(real["error"])
+        return [t]
+    conds = Table(title="real logs (one run per start room) against the simulation's runs "
+                        "drawn in the same design")
+    for col in ("condition", "logs mean", "sim mean", "sim 3-run 95% range",
+                "sim 3-run means <= logs"):
+        conds.add_column(col, justify="right")
+    for name, c in real["conditions"].items():
+        lo, hi = c["sim_design_range95"]
+        conds.add_row(name, f"{c['logs_mean']:.1f}", f"{c['sim_mean']:.1f}",
+                      f"[{lo:.1f}, {hi:.1f}]", f"{c['logs_mean_quantile']:.2f}")
+    if real["skipped"]:
+        conds.caption = ("not compared (no simulated run from each logged start room): "
+                         + ", ".join(real["skipped"]))
+    pairs = Table(title="differences: the logs' own evidence, and how often the simulation "
+                        "gives a gap as large")
+    for col in ("pair", "logs diff", "logs permutation p", "sim 3v3 diff",
+                "sim gaps as large"):
+        pairs.add_column(col, justify="right")
+    for name, p in real["pairs"].items():
+        pairs.add_row(name, f"{p['logs_diff']:+.1f}", f"{p['logs_permutation_p']:.2f}",
+                      f"{p['sim_design_diff_mean']:+.1f}", f"{p['sim_p_as_extreme']:.2f}")
+    return [conds, pairs]
 
 
 def register(app: typer.Typer) -> None:

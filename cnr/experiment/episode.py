@@ -36,6 +36,9 @@ from robot_agent.sim_world import (
 
 #: The paper's four input conditions.
 CONDITIONS = ("no_human", "push_only", "pull_only", "both")
+#: The condition pairs the experiment compares, (a, b) for ``steps(a) - steps(b)``.
+CONDITION_PAIRS = (("both", "push_only"), ("pull_only", "push_only"), ("push_only", "no_human"),
+                   ("both", "pull_only"))
 _PUSH = frozenset({"push_only", "both"})
 _PULL = frozenset({"pull_only", "both"})
 

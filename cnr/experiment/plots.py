@@ -1,7 +1,8 @@
 """The experiment's PNG figures (matplotlib, Agg backend: no display needed).
 
 - ``steps_to_capture.png``: steps to capture per condition and baseline (the paper's run-time
-  figure), each run a dot, the mean with its 95% interval.
+  figure), each run a dot, the mean with its 95% interval; on a map with real logs, each
+  condition's logged mean (a star) beside the simulation's 95% range for a mean of three runs.
 - ``belief_track.png``: belief mean +- 2 sigma in x and y against the true robber track for one
   typical start room and seed (see ``_example``) under each condition; statements as
   vertical lines (green positive, red negative), as in the paper's belief summaries.
@@ -67,11 +68,22 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
         lo, hi = s["ci95"]
         ax.errorbar([i], [s["mean_steps"]], yerr=[[s["mean_steps"] - lo], [hi - s["mean_steps"]]],
                     fmt="D", color="black", capsize=6, markersize=6)
+    real = (summary.get("real_logs") or {}).get("conditions", {})
+    for i, (label, pol, _steps, _s) in enumerate(cells):
+        if pol != policy or label not in real:
+            continue
+        lo, hi = real[label]["sim_design_range95"]
+        first = i == next(j for j, c in enumerate(cells) if c[1] == policy and c[0] in real)
+        ax.vlines(i + 0.32, lo, hi, color="tab:orange", lw=3, alpha=0.5,
+                  label="sim: 95% range of a 3-run mean" if first else None)
+        ax.plot([i + 0.32], [real[label]["logs_mean"]], "*", color="tab:orange",
+                markeredgecolor="black", markersize=13,
+                label="real logs: mean of 3 runs" if first else None)
     ax.set_xticks(range(len(cells)), [c[0] for c in cells], rotation=20)
     ax.axhline(summary["max_steps"], color="tab:red", lw=0.8, ls=":", label="max steps")
     ax.set_ylabel("policy steps to capture")
     ax.set_title(f"{summary['map']}: steps to capture (mean and 95% CI; blue: {policy})")
-    ax.legend(loc="upper right")
+    ax.legend(loc="upper center")
     fig.tight_layout()
     return _save(fig, path)
 

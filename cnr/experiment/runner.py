@@ -21,7 +21,14 @@ from typing import Any
 import numpy as np
 
 from cnr.experiment.agents import BASELINES, HIERARCHY, make_agent
-from cnr.experiment.episode import CONDITIONS, EpisodeParams, EpisodeResult, run_episode
+from cnr.experiment.episode import (
+    CONDITION_PAIRS,
+    CONDITIONS,
+    EpisodeParams,
+    EpisodeResult,
+    run_episode,
+)
+from cnr.experiment.log_contrast import bundled_contrast
 from policies.map_model import Map
 
 Progress = Callable[[int, int], None]
@@ -209,8 +216,7 @@ def summarize(world: Map, results: Sequence[EpisodeResult], condition_policy: st
         "baselines": {b: cell_figures(rs, rng) for b, rs in bases.items()},
     }
     pairs: dict[str, Any] = {}
-    for a, b in (("both", "push_only"), ("pull_only", "push_only"),
-                 ("push_only", "no_human"), ("both", "pull_only")):
+    for a, b in CONDITION_PAIRS:
         if a in conds and b in conds:
             pairs[f"{a} - {b}"] = paired_difference(conds[a], conds[b], rng)
     ref = conds.get(baseline_condition)
@@ -263,6 +269,9 @@ def run_experiment(world: Map, seeds: int, start_rooms: Sequence[str],
     # What the runs were made with: the simulated operator, and the diagnostic question oracle.
     summary["human"] = asdict(params.human)
     summary["oracle_room_question"] = params.oracle_room_question
+    real = bundled_contrast(world, [r for r in results if r.policy == condition_policy])
+    if real is not None:
+        summary["real_logs"] = real
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
