@@ -187,9 +187,8 @@ def experiment(
             _fail(console, str(e))
             raise
     elapsed = time.perf_counter() - t0
-    table = Table(title=f"{world.name}: steps to capture ({result.summary['ci_method']})")
-    for col in ("cell", "mean steps", "95% CI", "capture rate", "runs"):
-        table.add_column(col, justify="right")
+    table = _right_table(f"{world.name}: steps to capture ({result.summary['ci_method']})",
+                         ("cell", "mean steps", "95% CI", "capture rate", "runs"))
     for group in ("conditions", "baselines"):
         for name, s in result.summary[group].items():
             lo, hi = s["ci95"]
@@ -203,6 +202,13 @@ def experiment(
     console.print(f"wrote {out}/runs.csv, summary.json and plots in {elapsed:.0f} s")
 
 
+def _right_table(title: str, columns: tuple[str, ...]) -> Table:
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col, justify="right")
+    return table
+
+
 def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
     """The real runs against draws of the simulation in their design (``summary.json``'s
     ``real_logs``, :mod:`cnr.experiment.log_contrast`); none when there are no logs."""
@@ -213,11 +219,10 @@ def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
         t.add_column("reason")
         t.add_row(real["error"])
         return [t]
-    conds = Table(title="real logs (one run per start room) against the simulation's runs "
-                        "drawn in the same design")
-    for col in ("condition", "logs mean", "sim mean", "sim 3-run 95% range",
-                "sim 3-run means <= logs"):
-        conds.add_column(col, justify="right")
+    conds = _right_table("real logs (one run per start room) against the simulation's runs "
+                         "drawn in the same design",
+                         ("condition", "logs mean", "sim mean", "sim 3-run 95% range",
+                          "sim 3-run means <= logs"))
     for name, c in real["conditions"].items():
         lo, hi = c["sim_design_range95"]
         conds.add_row(name, f"{c['logs_mean']:.1f}", f"{c['sim_mean']:.1f}",
@@ -225,11 +230,10 @@ def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
     if real["skipped"]:
         conds.caption = ("not compared (no simulated run from each logged start room): "
                          + ", ".join(real["skipped"]))
-    pairs = Table(title="differences: the logs' own evidence, and how often the simulation "
-                        "gives a gap as large")
-    for col in ("pair", "logs diff", "logs permutation p", "sim 3v3 diff",
-                "sim gaps as large"):
-        pairs.add_column(col, justify="right")
+    pairs = _right_table("differences: the logs' own evidence, and how often the simulation "
+                         "gives a gap as large",
+                         ("pair", "logs diff", "logs permutation p", "sim 3v3 diff",
+                          "sim gaps as large"))
     for name, p in real["pairs"].items():
         pairs.add_row(name, f"{p['logs_diff']:+.1f}", f"{p['logs_permutation_p']:.2f}",
                       f"{p['sim_design_diff_mean']:+.1f}", f"{p['sim_p_as_extreme']:.2f}")

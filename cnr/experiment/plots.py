@@ -75,10 +75,10 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
         lo, hi = real[label]["sim_design_range95"]
         first = i == next(j for j, c in enumerate(cells) if c[1] == policy and c[0] in real)
         ax.vlines(i + 0.32, lo, hi, color="tab:orange", lw=3, alpha=0.5,
-                  label="sim: 95% range of a 3-run mean" if first else None)
+                  label="sim: 95% range of a 3-run mean" if first else "_nolegend_")
         ax.plot([i + 0.32], [real[label]["logs_mean"]], "*", color="tab:orange",
                 markeredgecolor="black", markersize=13,
-                label="real logs: mean of 3 runs" if first else None)
+                label="real logs: mean of 3 runs" if first else "_nolegend_")
     ax.set_xticks(range(len(cells)), [c[0] for c in cells], rotation=20)
     ax.axhline(summary["max_steps"], color="tab:red", lw=0.8, ls=":", label="max steps")
     ax.set_ylabel("policy steps to capture")
