@@ -83,13 +83,6 @@ def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
     return float(res.pvalue)
 
 
-def missing_cells(logs: Sequence[LogRun], sim: Sequence[EpisodeResult]) -> list[str]:
-    """The (condition, start room) cells of ``logs`` that ``sim`` has no run for."""
-    have = {(r.condition, r.start_room) for r in sim}
-    return sorted({f"{r.condition} from the {r.start_room}" for r in logs
-                   if (r.condition, r.start_room) not in have})
-
-
 def contrast(logs: Sequence[LogRun], sim: Sequence[EpisodeResult], draws: int = DRAWS,
              seed: int = DRAW_SEED) -> dict[str, Any]:
     """The logs' condition means and paired-order differences against the simulation's
@@ -98,12 +91,12 @@ def contrast(logs: Sequence[LogRun], sim: Sequence[EpisodeResult], draws: int = 
     Conditions of ``logs`` that ``sim`` lacks a start room of are left out and named under
     ``skipped``."""
     rng = np.random.default_rng(seed)
-    gaps = set(missing_cells(logs, sim))
+    have = {(r.condition, r.start_room) for r in sim}
     by_cond: dict[str, list[LogRun]] = {}
     for r in logs:
         by_cond.setdefault(r.condition, []).append(r)
     skipped = sorted(c for c, rs in by_cond.items()
-                     if any(f"{c} from the {r.start_room}" in gaps for r in rs))
+                     if any((c, r.start_room) not in have for r in rs))
     means: dict[str, np.ndarray] = {}
     conditions: dict[str, Any] = {}
     for cond, rs in by_cond.items():

@@ -69,16 +69,14 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
         ax.errorbar([i], [s["mean_steps"]], yerr=[[s["mean_steps"] - lo], [hi - s["mean_steps"]]],
                     fmt="D", color="black", capsize=6, markersize=6)
     real = (summary.get("real_logs") or {}).get("conditions", {})
-    for i, (label, pol, _steps, _s) in enumerate(cells):
-        if pol != policy or label not in real:
-            continue
-        lo, hi = real[label]["sim_design_range95"]
-        first = i == next(j for j, c in enumerate(cells) if c[1] == policy and c[0] in real)
+    marked = [(i, real[label]) for i, (label, pol, _steps, _s) in enumerate(cells)
+              if pol == policy and label in real]
+    for k, (i, r) in enumerate(marked):
+        lo, hi = r["sim_design_range95"]
         ax.vlines(i + 0.32, lo, hi, color="tab:orange", lw=3, alpha=0.5,
-                  label="sim: 95% range of a 3-run mean" if first else "_nolegend_")
-        ax.plot([i + 0.32], [real[label]["logs_mean"]], "*", color="tab:orange",
-                markeredgecolor="black", markersize=13,
-                label="real logs: mean of 3 runs" if first else "_nolegend_")
+                  label="_nolegend_" if k else "sim: 95% range of a 3-run mean")
+        ax.plot([i + 0.32], [r["logs_mean"]], "*", color="tab:orange", markeredgecolor="black",
+                markersize=13, label="_nolegend_" if k else "real logs: mean of 3 runs")
     ax.set_xticks(range(len(cells)), [c[0] for c in cells], rotation=20)
     ax.axhline(summary["max_steps"], color="tab:red", lw=0.8, ls=":", label="max steps")
     ax.set_ylabel("policy steps to capture")

@@ -102,7 +102,7 @@ def run_pull_ceiling(world: Map, start_rooms: Sequence[str], seeds: int,
         results[v.name] = run_experiment(
             world, seeds, start_rooms, [v.condition], [], workers, None, step,
             params=v.params(base), policy_loader=policy_loader, condition_policy=policy,
-            plots=False).runs
+            plots=False, real_logs=False).runs
     def rng(label: str) -> np.random.Generator:
         # One stream per figure: an interval does not depend on which others were computed.
         return np.random.default_rng([BOOTSTRAP_SEED, *label.encode()])

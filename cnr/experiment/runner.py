@@ -248,12 +248,15 @@ def run_experiment(world: Map, seeds: int, start_rooms: Sequence[str],
                    params: EpisodeParams | None = None,
                    policy_loader: Callable[[Map], Any] | None = None,
                    condition_policy: str = HIERARCHY, baseline_condition: str = "both",
-                   entropy: int = 0, plots: bool = True) -> ExperimentResult:
+                   entropy: int = 0, plots: bool = True,
+                   real_logs: bool = True) -> ExperimentResult:
     """Run the grid and (with ``out_dir``) write runs.csv, summary.json and the plots.
 
     ``policy_loader(world)`` builds the HierarchicalPolicy inside each worker (it is needed by
     the ``hierarchy`` and ``never_ask`` agents); ``condition_policy`` is the agent run under
     the conditions (another agent name stands in while no hierarchy is solved).
+    ``real_logs``: compare with the real runs bundled for the map (``summary["real_logs"]``,
+    :mod:`cnr.experiment.log_contrast`).
     """
     params = params if params is not None else EpisodeParams()
     specs = plan_runs(world, seeds, start_rooms, conditions, baselines, condition_policy,
@@ -269,7 +272,8 @@ def run_experiment(world: Map, seeds: int, start_rooms: Sequence[str],
     # What the runs were made with: the simulated operator, and the diagnostic question oracle.
     summary["human"] = asdict(params.human)
     summary["oracle_room_question"] = params.oracle_room_question
-    real = bundled_contrast(world, [r for r in results if r.policy == condition_policy])
+    real = (bundled_contrast(world, [r for r in results if r.policy == condition_policy])
+            if real_logs else None)
     if real is not None:
         summary["real_logs"] = real
     if out_dir is not None:
