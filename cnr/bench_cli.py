@@ -161,6 +161,79 @@ def bench_pull_ceiling_cmd(
     console.print(table)
 
 
+@bench_app.command("pull-accuracy")
+def bench_pull_accuracy_cmd(
+    policies: PoliciesOpt = None,
+    seeds: Annotated[int, typer.Option(min=1, help="Runs per condition, accuracy and start "
+                                                   "room.")] = 30,
+    accuracy: Annotated[list[float] | None, typer.Option(
+        help="Operator accuracy to run (repeat the option); default 0.75 0.85 0.9 0.95 1.")
+    ] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+    out: Annotated[Path | None, typer.Option(
+        help="Folder for pull_accuracy.png and pull_accuracy.json.")] = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Robot pull against human push as the operator's answers and pushes get more reliable."""
+    from cnr.bench_fusion import bundled_logs
+    from cnr.experiment.accuracy_sweep import (
+        DEFAULT_ACCURACIES,
+        PAIR,
+        check_accuracies,
+        logs_accuracy,
+        plot_accuracy_sweep,
+        run_accuracy_sweep,
+    )
+    from cnr.experiment.agents import PolicyFileLoader
+    from cnr.experiment.calibration import log_figures
+    from cnr.experiment.cli import default_start_rooms
+    from cnr.replay_log import load_log
+    from cnr.solve_cli import default_policy_path
+
+    try:
+        accs = check_accuracies(accuracy or DEFAULT_ACCURACIES)
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--accuracy") from None
+    world, _ = _map_a_policies(policies)  # exits with the reason on a missing or stale file
+    loader = PolicyFileLoader(str(policies or default_policy_path(world)))
+    logs = logs_accuracy(log_figures([load_log(p) for p in bundled_logs()], world))
+    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+        task = bar.add_task("pull-accuracy runs", total=None)
+        sweep = run_accuracy_sweep(world, default_start_rooms(world), seeds, loader, workers,
+                                   accs, lambda d, t: bar.update(task, completed=d, total=t))
+    figures = {**sweep, "logs": logs}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "pull_accuracy.json").write_text(json.dumps(figures, indent=2) + "\n")
+        plot_accuracy_sweep(sweep, logs, out / "pull_accuracy.png")
+    if as_json:
+        _emit("cnr bench pull-accuracy", figures, True)
+        return
+    console = Console(width=None if sys.stdout.isatty() else 140)
+    table = Table(title=f"cnr bench pull-accuracy ({world.name}, {seeds} seeds per start room)")
+    for col in ("accuracy", "push only", "pull only", "pull - push [95% CI]"):
+        table.add_column(col, justify="right")
+    for key, p in sweep["points"].items():
+        d = p[PAIR]
+        table.add_row(key, f"{p['push_only']['mean_steps']:.1f}",
+                      f"{p['pull_only']['mean_steps']:.1f}",
+                      "{:+.1f} [{:+.1f}, {:+.1f}]".format(d["mean_diff_steps"], *d["ci95"]))
+    console.print(table)
+    cross = sweep["crossover_accuracy"]
+    diffs = [p[PAIR]["mean_diff_steps"] for p in sweep["points"].values()]
+    lines = [f"pull overtakes push at accuracy {cross:.3f}" if cross is not None
+             else "pull is ahead of push at every accuracy run" if max(diffs) < 0
+             else "pull does not overtake push over these accuracies",
+             f"pull shown faster (interval below 0) at: {sweep['pull_ahead_at'] or 'none'}"]
+    for kind in ("answers", "pushes"):
+        f = logs[kind]
+        lines.append("real {}: {} of {} true ({:.2f}, exact 95% CI [{:.2f}, {:.2f}])".format(
+            kind, f["true"], f["total"], f["share"], *f["ci95"]))
+    if out is not None:
+        lines.append(f"wrote {out / 'pull_accuracy.png'} and {out / 'pull_accuracy.json'}")
+    console.print("\n".join(lines))
+
+
 def _fmt(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 

@@ -14,6 +14,9 @@ that could be short: the robot's questions and the operator's answers.
 - ``fast_answers``: answers come twice as fast (``answer_delay_s`` halved);
 - ``ceiling``: all three at once.
 
+A variant's ``accuracy`` sets the operator's reliability in answers and pushes alike
+(``cnr bench pull-accuracy``, :mod:`cnr.experiment.accuracy_sweep`).
+
 Every variant runs the same (start room, seed) grid with the same random streams, so the
 differences in ``paired`` (:data:`PAIRS`) are paired ones.
 """
@@ -44,11 +47,14 @@ class Variant:
     oracle_questions: bool = False
     perfect_operator: bool = False
     fast_answers: bool = False
+    # The operator right this often in answers and in pushes alike (perfect_operator: 1).
+    accuracy: float | None = None
 
     def params(self, base: EpisodeParams) -> EpisodeParams:
         human = base.human
-        if self.perfect_operator:
-            human = replace(human, p_correct=1.0, p_push_wrong=0.0)
+        accuracy = 1.0 if self.perfect_operator else self.accuracy
+        if accuracy is not None:
+            human = replace(human, p_correct=accuracy, p_push_wrong=1.0 - accuracy)
         if self.fast_answers:
             human = replace(human, answer_delay_s=human.answer_delay_s / 2.0)
         return replace(base, human=human, oracle_room_question=self.oracle_questions)
