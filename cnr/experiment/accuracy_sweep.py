@@ -102,7 +102,7 @@ def plot_accuracy_sweep(sweep: dict[str, Any], logs: dict[str, Any] | None,
     """Steps to capture of push only and pull only against the operator's accuracy (left),
     and their paired difference (right), each with its 95 % interval; the logs' answer
     accuracy interval shaded."""
-    from cnr.experiment.plots import _save, plt
+    from cnr.experiment.plots import plt, save_figure
 
     pts = list(sweep["points"].values())
     acc = [p["accuracy"] for p in pts]
@@ -131,7 +131,7 @@ def plot_accuracy_sweep(sweep: dict[str, Any], logs: dict[str, Any] | None,
     fig.suptitle(f"{sweep['map']}: {sweep['seeds']} seeds x {len(sweep['start_rooms'])} "
                  "start rooms per point, paired")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 __all__ = ["DEFAULT_ACCURACIES", "PAIR", "check_accuracies", "crossover", "exact_ci",

@@ -29,7 +29,8 @@ from policies.map_model import Map
 _DPI = 100
 
 
-def _save(fig: Any, path: Path) -> Path:
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write ``fig`` as a PNG at the experiment's resolution, and free it."""
     fig.savefig(path, dpi=_DPI)
     plt.close(fig)
     return path
@@ -83,7 +84,7 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
     ax.set_title(f"{summary['map']}: steps to capture (mean and 95% CI; blue: {policy})")
     ax.legend(loc="upper center")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_belief(results: Sequence[EpisodeResult], policy: str, path: Path) -> Path:
@@ -119,7 +120,7 @@ def plot_belief(results: Sequence[EpisodeResult], policy: str, path: Path) -> Pa
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_heatmap(results: Sequence[EpisodeResult], path: Path) -> Path:
@@ -139,7 +140,7 @@ def plot_heatmap(results: Sequence[EpisodeResult], path: Path) -> Path:
     fig.colorbar(im, ax=ax, label="statements fused")
     ax.set_title("statement frequency by reference (all runs)")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _draw_map(ax: Any, world: Map) -> None:
@@ -171,7 +172,7 @@ def plot_paths(world: Map, results: Sequence[EpisodeResult], policy: str, path: 
         ax.set_title(f"{c}: {'captured' if r.captured else 'not captured'} at step {r.steps}")
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write_plots(world: Map, results: Sequence[EpisodeResult], summary: dict[str, Any],
