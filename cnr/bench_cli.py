@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
 from rich.progress import Progress
-from rich.table import Table
+
+from cnr.tables import results_table
+
+T = TypeVar("T")
+ProgressFn = Callable[[int, int], None]
 
 bench_app = typer.Typer(help="Benchmarks (figures for the closing notes).", no_args_is_help=True)
 
@@ -21,29 +25,37 @@ def bench_fusion(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Fusion step time on the real logs, reduction speed, accuracy against a fine grid."""
-    from cnr.bench_fusion import bundled_logs, run_bench
-    from cnr.replay_log import load_log
+    from cnr.bench_fusion import run_bench
     from maps import bundled_map_path
     from policies.map_loader import load_map
 
     world = load_map(bundled_map_path("mapA"))
-    logs = [load_log(p) for p in bundled_logs()]
-    console = Console(stderr=True)
-    with Progress(console=console, transient=as_json) as bar:
-        task = bar.add_task("fusion vs grid over the mapA logs", total=None)
-        figures = run_bench(
-            logs, world, progress=lambda done, total: bar.update(task, completed=done, total=total)
-        )
+    logs = _map_a_logs()
+    figures = _with_progress("fusion vs grid over the mapA logs", as_json,
+                             lambda progress: run_bench(logs, world, progress=progress))
     _emit("cnr bench fusion", figures, as_json)
+
+
+def _with_progress(label: str, as_json: bool, run: Callable[[ProgressFn], T]) -> T:
+    """``run(progress)`` under a progress bar on stderr (gone when done with ``--json``)."""
+    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+        task = bar.add_task(label, total=None)
+        return run(lambda done, total: bar.update(task, completed=done, total=total))
+
+
+def _map_a_logs() -> list[Any]:
+    """The bundled real mapA runs, loaded."""
+    from cnr.bench_fusion import bundled_logs
+    from cnr.replay_log import load_log
+
+    return [load_log(p) for p in bundled_logs()]
 
 
 def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(figures, indent=2, default=str))
         return
-    table = Table(title=title)
-    table.add_column("figure")
-    table.add_column("value", justify="right")
+    table = results_table(title, ("figure", "value"), label_left=True)
     for key, value in figures.items():
         value = _fmt(value)
         text = json.dumps(value, default=str) if isinstance(value, dict) else str(value)
@@ -69,6 +81,16 @@ def bench_hierarchy_cmd(
     world, policy_set = _map_a_policies(policies)
     figures = bench_hierarchy(world, policy_set, n_samples=samples)
     _emit("cnr bench hierarchy", figures, as_json)
+
+
+def _map_a_loader(policies: Path | None) -> tuple[Any, Any]:
+    """Map A and a loader of its policy file for the experiment's workers; exit 2 as
+    :func:`_map_a_policies` does on a missing or stale file."""
+    from cnr.experiment.agents import PolicyFileLoader
+    from cnr.solve_cli import default_policy_path
+
+    world, _ = _map_a_policies(policies)
+    return world, PolicyFileLoader(str(policies or default_policy_path(world)))
 
 
 def _map_a_policies(policies: Path | None) -> tuple[Any, Any]:
@@ -98,24 +120,21 @@ def bench_sim_calibration_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """The simulated world and operator against the real mapA logs, figure by figure."""
-    from cnr.bench_fusion import bundled_logs
     from cnr.experiment.calibration import log_figures, sim_figures
     from cnr.experiment.cli import default_start_rooms
-    from cnr.replay_log import load_log
 
     world, policy_set = _map_a_policies(policies)
     hierarchy = policy_set.hierarchy(world)
-    real = log_figures([load_log(p) for p in bundled_logs()], world)
-    with Progress(console=Console(stderr=True), transient=as_json) as bar:
-        task = bar.add_task("simulated push-only and pull-only runs", total=None)
-        sim = sim_figures(world, hierarchy, default_start_rooms(world), seeds,
-                          progress=lambda d, t: bar.update(task, completed=d, total=t))
+    real = log_figures(_map_a_logs(), world)
+    sim = _with_progress(
+        "simulated push-only and pull-only runs", as_json,
+        lambda progress: sim_figures(world, hierarchy, default_start_rooms(world), seeds,
+                                     progress=progress))
     if as_json:
         _emit("cnr bench sim-calibration", {"logs": real, "sim": sim}, True)
         return
-    table = Table(title="cnr bench sim-calibration (mapA)")
-    for col in ("figure", "logs", "sim"):
-        table.add_column(col, justify="left" if col == "figure" else "right")
+    table = results_table("cnr bench sim-calibration (mapA)", ("figure", "logs", "sim"),
+                          label_left=True)
     for key in real:
         table.add_row(key, *(_fmt(v) for v in (real[key], sim[key])))
     Console().print(table)
@@ -129,32 +148,27 @@ def bench_pull_ceiling_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Robot pull with oracle questions, a perfect operator and faster answers, against push."""
-    from cnr.experiment.agents import PolicyFileLoader
     from cnr.experiment.cli import default_start_rooms
     from cnr.experiment.pull_ceiling import run_pull_ceiling
-    from cnr.solve_cli import default_policy_path
 
-    world, _ = _map_a_policies(policies)  # exits with the reason on a missing or stale file
-    loader = PolicyFileLoader(str(policies or default_policy_path(world)))
-    with Progress(console=Console(stderr=True), transient=as_json) as bar:
-        task = bar.add_task("pull-ceiling runs", total=None)
-        figures = run_pull_ceiling(
-            world, default_start_rooms(world), seeds, loader, workers,
-            progress=lambda d, t: bar.update(task, completed=d, total=t))
+    world, loader = _map_a_loader(policies)
+    figures = _with_progress(
+        "pull-ceiling runs", as_json,
+        lambda progress: run_pull_ceiling(world, default_start_rooms(world), seeds, loader,
+                                          workers, progress=progress))
     if as_json:
         _emit("cnr bench pull-ceiling", figures, True)
         return
     console = Console(width=None if sys.stdout.isatty() else 140)
-    table = Table(title=f"cnr bench pull-ceiling ({world.name}, {seeds} seeds per start room)")
-    for col in ("variant", "mean steps", "95% CI", "capture rate", "answers/step"):
-        table.add_column(col, justify="left" if col == "variant" else "right")
+    table = results_table(
+        f"cnr bench pull-ceiling ({world.name}, {seeds} seeds per start room)",
+        ("variant", "mean steps", "95% CI", "capture rate", "answers/step"), label_left=True)
     for name, f in figures["variants"].items():
         table.add_row(name, f"{f['mean_steps']:.1f}", "[{:.1f}, {:.1f}]".format(*f["ci95"]),
                       f"{f['capture_rate']:.3f}", _fmt(f["answers_per_step"]))
     console.print(table)
-    table = Table(title="paired differences in steps (negative: the first is faster)")
-    for col in ("pair", "mean", "95% CI", "pairs"):
-        table.add_column(col, justify="left" if col == "pair" else "right")
+    table = results_table("paired differences in steps (negative: the first is faster)",
+                          ("pair", "mean", "95% CI", "pairs"), label_left=True)
     for name, d in figures["paired"].items():
         table.add_row(name, f"{d['mean_diff_steps']:+.1f}",
                       "[{:+.1f}, {:+.1f}]".format(*d["ci95"]), str(d["pairs"]))
@@ -175,7 +189,6 @@ def bench_pull_accuracy_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Robot pull against human push as the operator's answers and pushes get more reliable."""
-    from cnr.bench_fusion import bundled_logs
     from cnr.experiment.accuracy_sweep import (
         DEFAULT_ACCURACIES,
         PAIR,
@@ -184,23 +197,19 @@ def bench_pull_accuracy_cmd(
         plot_accuracy_sweep,
         run_accuracy_sweep,
     )
-    from cnr.experiment.agents import PolicyFileLoader
     from cnr.experiment.calibration import log_figures
     from cnr.experiment.cli import default_start_rooms
-    from cnr.replay_log import load_log
-    from cnr.solve_cli import default_policy_path
 
     try:
         accs = check_accuracies(accuracy or DEFAULT_ACCURACIES)
     except ValueError as e:
         raise typer.BadParameter(str(e), param_hint="--accuracy") from None
-    world, _ = _map_a_policies(policies)  # exits with the reason on a missing or stale file
-    loader = PolicyFileLoader(str(policies or default_policy_path(world)))
-    logs = logs_accuracy(log_figures([load_log(p) for p in bundled_logs()], world))
-    with Progress(console=Console(stderr=True), transient=as_json) as bar:
-        task = bar.add_task("pull-accuracy runs", total=None)
-        sweep = run_accuracy_sweep(world, default_start_rooms(world), seeds, loader, workers,
-                                   accs, lambda d, t: bar.update(task, completed=d, total=t))
+    world, loader = _map_a_loader(policies)
+    logs = logs_accuracy(log_figures(_map_a_logs(), world))
+    sweep = _with_progress(
+        "pull-accuracy runs", as_json,
+        lambda progress: run_accuracy_sweep(world, default_start_rooms(world), seeds, loader,
+                                            workers, accs, progress))
     figures = {**sweep, "logs": logs}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -210,9 +219,9 @@ def bench_pull_accuracy_cmd(
         _emit("cnr bench pull-accuracy", figures, True)
         return
     console = Console(width=None if sys.stdout.isatty() else 140)
-    table = Table(title=f"cnr bench pull-accuracy ({world.name}, {seeds} seeds per start room)")
-    for col in ("accuracy", "push only", "pull only", "pull - push [95% CI]"):
-        table.add_column(col, justify="right")
+    table = results_table(
+        f"cnr bench pull-accuracy ({world.name}, {seeds} seeds per start room)",
+        ("accuracy", "push only", "pull only", "pull - push [95% CI]"))
     for key, p in sweep["points"].items():
         d = p[PAIR]
         table.add_row(key, f"{p['push_only']['mean_steps']:.1f}",

@@ -26,6 +26,7 @@ from rich.table import Table
 from cnr.experiment.agents import AGENTS, BASELINES, HIERARCHY, PolicyFileLoader, room_tour
 from cnr.experiment.episode import CONDITIONS, EpisodeParams
 from cnr.experiment.overrides import apply_overrides
+from cnr.tables import results_table
 from policies.map_model import Map
 from policies.room_paths import waypoints
 from robot_agent.sim_human import HumanParams, watched_cameras
@@ -187,7 +188,7 @@ def experiment(
             _fail(console, str(e))
             raise
     elapsed = time.perf_counter() - t0
-    table = _right_table(f"{world.name}: steps to capture ({result.summary['ci_method']})",
+    table = results_table(f"{world.name}: steps to capture ({result.summary['ci_method']})",
                          ("cell", "mean steps", "95% CI", "capture rate", "runs"))
     for group in ("conditions", "baselines"):
         for name, s in result.summary[group].items():
@@ -202,13 +203,6 @@ def experiment(
     console.print(f"wrote {out}/runs.csv, summary.json and plots in {elapsed:.0f} s")
 
 
-def _right_table(title: str, columns: tuple[str, ...]) -> Table:
-    table = Table(title=title)
-    for col in columns:
-        table.add_column(col, justify="right")
-    return table
-
-
 def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
     """The real runs against draws of the simulation in their design (``summary.json``'s
     ``real_logs``, :mod:`cnr.experiment.log_contrast`); none when there are no logs."""
@@ -219,7 +213,7 @@ def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
         t.add_column("reason")
         t.add_row(real["error"])
         return [t]
-    conds = _right_table("real logs (one run per start room) against the simulation's runs "
+    conds = results_table("real logs (one run per start room) against the simulation's runs "
                          "drawn in the same design",
                          ("condition", "logs mean", "sim mean", "sim 3-run 95% range",
                           "sim 3-run means <= logs"))
@@ -230,7 +224,7 @@ def real_logs_tables(real: dict[str, Any] | None) -> list[Table]:
     if real["skipped"]:
         conds.caption = ("not compared (no simulated run from each logged start room): "
                          + ", ".join(real["skipped"]))
-    pairs = _right_table("differences: the logs' own evidence, and how often the simulation "
+    pairs = results_table("differences: the logs' own evidence, and how often the simulation "
                          "gives a gap as large",
                          ("pair", "logs diff", "logs permutation p", "sim 3v3 diff",
                           "sim gaps as large"))
