@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import secrets
+import signal
 import subprocess
 import sys
 import threading
@@ -40,45 +41,60 @@ def agent_commands(settings: Settings) -> list[list[str]]:
     ]
 
 
+def stop_processes(procs: list[subprocess.Popen[bytes]]) -> None:
+    """Terminate the running ones, then wait; kill what is still up after 5 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
 @contextlib.contextmanager
 def agents(settings: Settings) -> Iterator[list[subprocess.Popen[bytes]]]:
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL) for cmd in agent_commands(settings)]
     try:
         yield procs
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
 
 
-def _solve_in_background(app: Any, settings: Settings) -> threading.Thread | None:
+def _solve_in_background(app: Any, settings: Settings,
+                         stopping: threading.Event) -> subprocess.Popen[bytes] | None:
+    """Start ``cnr solve`` for map A when no policy is cached; a thread loads its result.
+    The process is returned so that the demo can stop it when it stops itself."""
     manager = app.state.manager
     world = manager.worlds["mapA"]
     path = policy_path(world, settings.policy_dir or settings.data_dir)
     if path.is_file() or importlib.util.find_spec("cnr.solve_cli") is None:
         return None
+    print(f"solving the map A policies into {path} (fallback planner until done)")
+    proc = subprocess.Popen([*CNR, "solve", "mapA", "--out", str(path)])
 
-    def run() -> None:
-        print(f"solving the map A policies into {path} (fallback planner until done)")
-        done = subprocess.run([*CNR, "solve", "mapA", "--out", str(path)], check=False)
+    def load() -> None:
+        code = proc.wait()
+        if stopping.is_set():
+            return  # stopped with the demo: nothing failed
         planner = load_hierarchical(world, settings.policy_dir or settings.data_dir)
-        if done.returncode != 0 or planner is None:
+        if code != 0 or planner is None:
             print("solving failed: the demo keeps the fallback planner")
             return
         manager.set_planner(world, planner)
         print("hierarchical policy loaded")
 
-    t = threading.Thread(target=run, name="cnr-demo-solve", daemon=True)
-    t.start()
-    return t
+    threading.Thread(target=load, name="cnr-demo-solve", daemon=True).start()
+    return proc
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def run_demo(settings: Settings, solve: bool = True) -> None:
-    """Run until Ctrl-C."""
+    """Run until Ctrl-C or SIGTERM; either stops the agents and the solver it started."""
     import uvicorn
 
     from server.app import create_app
@@ -107,23 +123,33 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
             old.stop("superseded by a new demo session")
     session = manager.create("mapA", Condition.BOTH)
     session.start()
-    if solve:
-        _solve_in_background(app, cfg)
+    # SIGTERM (kill, a service manager) takes Ctrl-C's way out: by default it would end this
+    # process alone and leave the cop, robber, cameras and solver running without it.
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main else None
+    stopping = threading.Event()
+    solver = _solve_in_background(app, cfg, stopping) if solve else None
     base = f"http://{cfg.host}:{cfg.port}"
-    with agents(cfg):
-        print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
-        print(f"  operator:     {base}/?token={operator}&session={session.id}")
-        print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
-        if cfg.viser_enabled:
-            print(f"  3-D scene:    {base}/viser/?token={operator}")
-            print(f"  with truth:   {base}/viser-exp/?token={experimenter}")
-        print(f"  API docs:     {base}/docs   health: {base}/api/health")
-        print("Ctrl-C to stop.")
-        try:
-            while thread.is_alive():
-                thread.join(timeout=1.0)
-        except KeyboardInterrupt:
-            pass
-        finally:
-            server.should_exit = True
-            thread.join(timeout=10)
+    try:
+        with agents(cfg):
+            print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
+            print(f"  operator:     {base}/?token={operator}&session={session.id}")
+            print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
+            if cfg.viser_enabled:
+                print(f"  3-D scene:    {base}/viser/?token={operator}")
+                print(f"  with truth:   {base}/viser-exp/?token={experimenter}")
+            print(f"  API docs:     {base}/docs   health: {base}/api/health")
+            print("Ctrl-C to stop.")
+            try:
+                while thread.is_alive():
+                    thread.join(timeout=1.0)
+            except KeyboardInterrupt:
+                pass
+            finally:
+                server.should_exit = True
+                thread.join(timeout=10)
+    finally:
+        stopping.set()
+        stop_processes([solver] if solver is not None else [])
+        if main:
+            signal.signal(signal.SIGTERM, previous)

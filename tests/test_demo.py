@@ -1,0 +1,80 @@
+"""``cnr demo`` as a user runs it: server, simulated agents and the background solver come up,
+and SIGTERM (``kill``, a service manager) stops every process the demo started, as Ctrl-C
+does, instead of leaving the cop, robber, cameras and solver running on their own."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+from test_server_support import free_port, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+def _children(pid: int) -> set[int]:
+    """Live child processes of ``pid`` (Linux /proc; zombies count as gone)."""
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                status = (entry / "status").read_text()
+            except OSError:
+                continue  # gone meanwhile
+            fields = dict(line.split(":\t", 1) for line in status.splitlines() if ":\t" in line)
+            if fields.get("PPid", "").strip() == str(pid) and not fields.get(
+                    "State", "").startswith("Z"):
+                out.add(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = next(line for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                     if line.startswith("State:"))
+    except (OSError, StopIteration):
+        return False
+    return "Z" not in state.split()[1]
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
+    port = free_port()
+    cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "demo", "--port", str(port),
+           "--data-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+    log = (tmp_path / "demo.log").open("wb")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    children: set[int] = set()
+    try:
+        def robots_alive() -> bool:
+            assert proc.poll() is None, (tmp_path / "demo.log").read_text()
+            try:
+                health = httpx.get(f"http://127.0.0.1:{port}/api/health").json()
+            except httpx.TransportError:
+                return False
+            return {r["id"] for r in health["robots"] if r["alive"]} >= {"cop1", "robber1"}
+
+        wait_for(robots_alive, timeout_s=60.0, what="the demo's cop and robber", poll_s=0.2)
+        # Cop, robber, cameras and the solver (no policy is cached in a fresh data folder).
+        def four_children() -> set[int] | None:
+            kids = _children(proc.pid)
+            return kids if len(kids) >= 4 else None
+
+        children = wait_for(four_children, timeout_s=20.0, what="the demo's four child processes")
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0, (tmp_path / "demo.log").read_text()
+        wait_for(lambda: not any(_alive(c) for c in children), timeout_s=15.0,
+                 what="the demo's child processes to end", poll_s=0.1)
+        assert "solving failed" not in (tmp_path / "demo.log").read_text()
+    finally:
+        # Whatever failed above, leave no process of the demo behind.
+        for pid in {proc.pid, *children, *_children(proc.pid)}:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        log.close()
