@@ -105,11 +105,21 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     app = create_app(cfg)
     server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port,
                                            log_level="warning"))
-    thread = threading.Thread(target=server.run, name="cnr-demo-http", daemon=True)
-    thread.start()
+    # The main thread waits on this event, not on Thread.join: in Python 3.11 a Ctrl-C that
+    # interrupts join() marks the thread finished while it runs, and the demo would then exit
+    # before the server's lifespan has closed Zenoh and SQLite.
+    served = threading.Event()
+
+    def serve() -> None:
+        try:
+            server.run()
+        finally:
+            served.set()
+
+    threading.Thread(target=serve, name="cnr-demo-http", daemon=True).start()
     deadline = time.monotonic() + 60
     while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
+        if served.is_set() or time.monotonic() > deadline:
             raise SystemExit(
                 f"the server did not start: is port {cfg.port} (HTTP) or a Zenoh endpoint "
                 f"({cfg.zenoh_listen or 'none'}) already in use? (see the log above)"
@@ -141,13 +151,14 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
             print(f"  API docs:     {base}/docs   health: {base}/api/health")
             print("Ctrl-C to stop.")
             try:
-                while thread.is_alive():
-                    thread.join(timeout=1.0)
+                served.wait()
             except KeyboardInterrupt:
                 pass
             finally:
+                # The server first (its lifespan closes Zenoh, then SQLite), then the agents:
+                # an agent's departure then reaches no closed store.
                 server.should_exit = True
-                thread.join(timeout=10)
+                served.wait(timeout=10)
     finally:
         stopping.set()
         stop_processes([solver] if solver is not None else [])

@@ -45,11 +45,14 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
 def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
     port = free_port()
+    # Another free port for Zenoh: a second free_port() may hand back the first, not yet bound.
+    zenoh_port = wait_for(lambda: (p if (p := free_port()) != port else None), what="a port")
     cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "demo", "--port", str(port),
-           "--data-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}"]
+           "--data-dir", str(tmp_path), "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]
+    # The fault handler: a crash on the way out says in the log where it happened.
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
     log = (tmp_path / "demo.log").open("wb")
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     children: set[int] = set()
     try:
         def robots_alive() -> bool:
