@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import os
 import secrets
 import signal
 import subprocess
@@ -41,21 +42,32 @@ def agent_commands(settings: Settings) -> list[list[str]]:
     ]
 
 
+def start_process(cmd: list[str], **kwargs: Any) -> subprocess.Popen[bytes]:
+    """``cmd`` in a process group of its own, so that :func:`stop_processes` stops what it
+    starts too (``cnr solve``'s worker processes)."""
+    return subprocess.Popen(cmd, start_new_session=True, **kwargs)
+
+
+def _signal_group(p: subprocess.Popen[bytes], sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError):  # the whole group has ended
+        os.killpg(p.pid, sig)
+
+
 def stop_processes(procs: list[subprocess.Popen[bytes]]) -> None:
-    """Terminate the running ones, then wait; kill what is still up after 5 s."""
+    """SIGTERM to each process's group, then wait; SIGKILL to what is still up after 5 s."""
     for p in procs:
-        if p.poll() is None:
-            p.terminate()
+        _signal_group(p, signal.SIGTERM)
     for p in procs:
         try:
             p.wait(timeout=5)
         except subprocess.TimeoutExpired:
-            p.kill()
+            _signal_group(p, signal.SIGKILL)
+            p.wait()
 
 
 @contextlib.contextmanager
 def agents(settings: Settings) -> Iterator[list[subprocess.Popen[bytes]]]:
-    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL) for cmd in agent_commands(settings)]
+    procs = [start_process(cmd, stdout=subprocess.DEVNULL) for cmd in agent_commands(settings)]
     try:
         yield procs
     finally:
@@ -72,7 +84,7 @@ def _solve_in_background(app: Any, settings: Settings,
     if path.is_file() or importlib.util.find_spec("cnr.solve_cli") is None:
         return None
     print(f"solving the map A policies into {path} (fallback planner until done)")
-    proc = subprocess.Popen([*CNR, "solve", "mapA", "--out", str(path)])
+    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)])
 
     def load() -> None:
         code = proc.wait()

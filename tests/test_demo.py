@@ -1,6 +1,7 @@
 """``cnr demo`` as a user runs it: server, simulated agents and the background solver come up,
-and SIGTERM (``kill``, a service manager) stops every process the demo started, as Ctrl-C
-does, instead of leaving the cop, robber, cameras and solver running on their own."""
+and SIGTERM (``kill``, a service manager) stops every process the demo started, the solver's
+workers included, instead of leaving the cop, robber, cameras and solver running on their
+own."""
 
 from __future__ import annotations
 
@@ -17,9 +18,9 @@ from test_server_support import free_port, wait_for
 pytestmark = pytest.mark.slow
 
 
-def _children(pid: int) -> set[int]:
-    """Live child processes of ``pid`` (Linux /proc; zombies count as gone)."""
-    out = set()
+def _parents() -> dict[int, int]:
+    """Live process -> its parent (Linux /proc; zombies count as gone)."""
+    out = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
@@ -27,10 +28,24 @@ def _children(pid: int) -> set[int]:
             except OSError:
                 continue  # gone meanwhile
             fields = dict(line.split(":\t", 1) for line in status.splitlines() if ":\t" in line)
-            if fields.get("PPid", "").strip() == str(pid) and not fields.get(
-                    "State", "").startswith("Z"):
-                out.add(int(entry.name))
+            if not fields.get("State", "").startswith("Z"):
+                out[int(entry.name)] = int(fields.get("PPid", "0"))
     return out
+
+
+def _children(pid: int) -> set[int]:
+    return {p for p, parent in _parents().items() if parent == pid}
+
+
+def _descendants(pid: int) -> set[int]:
+    """Children, their children, and so on."""
+    parents = _parents()
+    found: set[int] = set()
+    frontier = {pid}
+    while frontier:
+        frontier = {p for p, parent in parents.items() if parent in frontier} - found
+        found |= frontier
+    return found
 
 
 def _alive(pid: int) -> bool:
@@ -70,14 +85,18 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
             return kids if len(kids) >= 4 else None
 
         children = wait_for(four_children, timeout_s=20.0, what="the demo's four child processes")
+        # The solver's own worker processes too: stopping the demo must stop them.
+        children = wait_for(lambda: (d if len(d := _descendants(proc.pid)) > len(children)
+                                     else None),
+                            timeout_s=60.0, what="the solver's worker processes")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0, (tmp_path / "demo.log").read_text()
         wait_for(lambda: not any(_alive(c) for c in children), timeout_s=15.0,
-                 what="the demo's child processes to end", poll_s=0.1)
+                 what="every process the demo started to end", poll_s=0.1)
         assert "solving failed" not in (tmp_path / "demo.log").read_text()
     finally:
         # Whatever failed above, leave no process of the demo behind.
-        for pid in {proc.pid, *children, *_children(proc.pid)}:
+        for pid in {proc.pid, *children, *_descendants(proc.pid)}:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
         log.close()
