@@ -56,11 +56,21 @@ def _emit(title: str, figures: Mapping[str, Any], as_json: bool) -> None:
         typer.echo(json.dumps(figures, indent=2, default=str))
         return
     table = results_table(title, ("figure", "value"), label_left=True)
-    for key, value in figures.items():
-        value = _fmt(value)
-        text = json.dumps(value, default=str) if isinstance(value, dict) else str(value)
-        table.add_row(key, text)
+    for key, value in _flat(figures):
+        table.add_row(key, _fmt(value))
     Console().print(table)
+
+
+def _flat(figures: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """Nested figures as rows, their keys joined with dots (``base.wall_seconds``): the JSON's
+    own paths."""
+    rows: list[tuple[str, Any]] = []
+    for key, value in figures.items():
+        if isinstance(value, Mapping) and value:
+            rows.extend(_flat(value, f"{prefix}{key}."))
+        else:
+            rows.append((f"{prefix}{key}", value))
+    return rows
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
@@ -244,19 +254,35 @@ def bench_pull_accuracy_cmd(
 
 
 def _fmt(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 @bench_app.command("solve-scaling")
-def bench_solve_scaling_cmd(as_json: JsonOpt = False) -> None:
-    """Solve time of map A against a generated map with twice the rooms (cheap settings)."""
+def bench_solve_scaling_cmd(
+    as_json: JsonOpt = False,
+    deployed: Annotated[bool, typer.Option(
+        "--deployed", help="Solve with `cnr solve`'s own settings (minutes, not seconds).",
+    )] = False,
+) -> None:
+    """Solve time of map A against a generated map with twice the rooms (cheap settings,
+    or --deployed)."""
     from maps import bundled_map_path
-    from policies.hierarchy_bench import bench_solve_scaling
+    from policies.hierarchy_bench import bench_solve_scaling, deployed_settings
     from policies.map_loader import load_map
 
     world = load_map(bundled_map_path("mapA"))
-    with Console(stderr=True).status("solving map A and its doubled copy"):
-        figures = bench_solve_scaling(world)
+    settings = deployed_settings() if deployed else {}
+    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+        tasks: dict[str, Any] = {}
+
+        def progress(name: str, done: int, total: int) -> None:
+            if name not in tasks:
+                tasks[name] = bar.add_task(f"solving {name}", total=total)
+            bar.update(tasks[name], completed=done, total=total)
+
+        figures = bench_solve_scaling(world, progress=progress, **settings)
     _emit("cnr bench solve-scaling", figures, as_json)
 
 

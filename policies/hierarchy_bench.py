@@ -9,7 +9,9 @@ decision (4-D values of every alpha) and the door-to-door path.
 
 from __future__ import annotations
 
+import inspect
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -19,9 +21,24 @@ from policies.hierarchy import HierarchyParams
 from policies.map_generate import make_doubled_map
 from policies.map_model import Map
 from policies.policy_store import PolicySet
-from policies.solve_all import solve_policies
+from policies.solve_all import Progress, solve_policies
 
-__all__ = ["bench_hierarchy", "bench_solve_scaling", "sample_belief", "sample_pose"]
+__all__ = ["CHEAP_SETTINGS", "bench_hierarchy", "bench_solve_scaling", "deployed_settings",
+           "sample_belief", "sample_pose"]
+
+#: Settings that keep the scaling figure quick (seconds, not minutes).
+CHEAP_SETTINGS: dict[str, Any] = {"n_beliefs": 20, "max_iterations": 5, "tol": 0.05,
+                                  "workers": 1, "upper_n_beliefs": 100,
+                                  "upper_max_iterations": 100}
+
+
+def deployed_settings(workers: int = 2) -> dict[str, Any]:
+    """``cnr solve``'s settings: ``solve_policies``' defaults (read from its signature, so
+    there is one definition) with the command line's two workers."""
+    params = inspect.signature(solve_policies).parameters
+    out = {k: params[k].default for k in CHEAP_SETTINGS if k != "workers"}
+    out["workers"] = workers
+    return out
 
 
 def sample_belief(world: Map, n_mixands: int, rng: np.random.Generator) -> GaussianMixture:
@@ -81,27 +98,45 @@ def bench_hierarchy(
 
 
 def bench_solve_scaling(
-    world: Map, *, n_beliefs: int = 20, max_iterations: int = 5, tol: float = 0.05,
-    seed: int = 0, workers: int = 1, upper_n_beliefs: int = 100,
-    upper_max_iterations: int = 100,
+    world: Map, *, seed: int = 0,
+    progress: Callable[[str, int, int], None] | None = None, **settings: Any,
 ) -> dict[str, Any]:
-    """Solve ``world`` and ``make_doubled_map(world)`` with the same (cheap) settings.
+    """Solve ``world`` and ``make_doubled_map(world)`` with the same settings
+    (``CHEAP_SETTINGS`` updated by ``settings``: any of its keys).
 
     Cheap settings keep the figure quick; the growth in rooms is what is measured, and each
-    room's cost does not depend on how many other rooms there are. Reports the summed
-    room-solve seconds, the upper PBVI seconds and wall seconds of each, and the ratios.
+    room's cost does not depend on how many other rooms there are. ``deployed_settings()``
+    measures what ``cnr solve`` costs, where the room solves outweigh the upper PBVI (whose
+    actions grow as rooms squared). Reports the summed room-solve seconds, the upper PBVI
+    seconds and wall seconds of each, and the ratios. ``progress(map_name, done, total)``
+    counts solver iterations of that map (every room's and the upper's).
     """
-    out: dict[str, Any] = {"settings": {"n_beliefs": n_beliefs, "max_iterations": max_iterations,
-                                        "tol": tol, "workers": workers,
-                                        "upper_n_beliefs": upper_n_beliefs,
-                                        "upper_max_iterations": upper_max_iterations}}
+    unknown = sorted(set(settings) - set(CHEAP_SETTINGS))
+    if unknown:
+        raise ValueError(f"bench_solve_scaling: unknown settings {unknown}; "
+                         f"known: {sorted(CHEAP_SETTINGS)}")
+    run = {**CHEAP_SETTINGS, **settings}
+    out: dict[str, Any] = {"settings": dict(run)}
     for key, m in (("base", world), ("doubled", make_doubled_map(world))):
-        _, st = solve_policies(m, seed=seed, n_beliefs=n_beliefs, max_iterations=max_iterations,
-                               tol=tol, workers=workers, upper_n_beliefs=upper_n_beliefs,
-                               upper_max_iterations=upper_max_iterations)
+        _, st = solve_policies(m, seed=seed, progress=_map_progress(m, run, progress), **run)
         out[key] = {"map": m.name, "rooms": len(m.rooms),
                     "room_seconds": float(sum(r["seconds"] for r in st["rooms"].values())),
                     "upper_seconds": st["upper_seconds"], "wall_seconds": st["wall_seconds"]}
     for k in ("room_seconds", "upper_seconds", "wall_seconds"):
         out[f"{k}_ratio"] = out["doubled"][k] / max(out["base"][k], 1e-12)
     return out
+
+
+def _map_progress(world: Map, run: dict[str, Any],
+                  progress: Callable[[str, int, int], None] | None) -> Progress | None:
+    """``solve_policies``' per-task reports summed into one count for ``world``."""
+    if progress is None:
+        return None
+    total = len(world.rooms) * run["max_iterations"] + run["upper_max_iterations"]
+    best: dict[str, int] = {}
+
+    def report(task: str, done: int, _total: int) -> None:
+        best[task] = max(best.get(task, 0), done)  # pool reports may arrive out of order
+        progress(world.name, min(sum(best.values()), total), total)
+
+    return report

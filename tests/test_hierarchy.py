@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ from hypothesis import strategies as st
 from policies.codebook import ReferenceKind, Statement, StatementSource, make_statement
 from policies.gaussian_mixture import GaussianMixture
 from policies.hierarchy import Decision, HierarchicalPolicy, HierarchyParams, merge_questions
-from policies.hierarchy_bench import bench_hierarchy
+from policies.hierarchy_bench import bench_hierarchy, bench_solve_scaling, deployed_settings
 from policies.map_model import Map
 from policies.policy_store import PolicySet
 from policies.room_paths import room_path
@@ -235,6 +236,32 @@ def test_bench_hierarchy_times_both_branches(map_a: Map, policy_set: PolicySet) 
     assert out["all"]["n"] == 10
     assert out["in_room"]["n"] + out["path"]["n"] == 10
     assert out["in_room"]["n"] >= 1 and out["all"]["median_ms"] > 0
+
+
+def test_deployed_scaling_settings_are_cnr_solves() -> None:
+    # The --deployed figure must time what `cnr solve` runs: its CLI defaults.
+    from cnr.solve_cli import solve
+    cli = {k: p.default for k, p in inspect.signature(solve).parameters.items()}
+    d = deployed_settings()
+    assert d == {"n_beliefs": 80, "max_iterations": 30, "tol": 0.05, "workers": 2,
+                 "upper_n_beliefs": 200, "upper_max_iterations": 300}
+    assert (cli["n_beliefs"], cli["iterations"], cli["tol"], cli["workers"],
+            cli["upper_beliefs"], cli["upper_iterations"]) == (
+        d["n_beliefs"], d["max_iterations"], d["tol"], d["workers"], d["upper_n_beliefs"],
+        d["upper_max_iterations"])
+
+
+def test_bench_solve_scaling_counts_every_iteration(map_a: Map) -> None:
+    seen: dict[str, tuple[int, int]] = {}
+    out = bench_solve_scaling(map_a, n_beliefs=4, max_iterations=1, upper_n_beliefs=8,
+                              upper_max_iterations=3,
+                              progress=lambda name, d, n: seen.__setitem__(name, (d, n)))
+    assert (out["base"]["rooms"], out["doubled"]["rooms"]) == (6, 12)
+    # Finished maps report done == total: every room's iterations and the upper's.
+    assert seen == {"mapA": (6 + 3, 6 + 3), "mapA-doubled": (12 + 3, 12 + 3)}
+    assert out["settings"]["n_beliefs"] == 4 and out["settings"]["workers"] == 1
+    with pytest.raises(ValueError, match="unknown settings \\['beliefs'\\]"):
+        bench_solve_scaling(map_a, beliefs=3)
 
 
 def test_search_room_has_hysteresis(map_a: Map, hier: HierarchicalPolicy) -> None:
