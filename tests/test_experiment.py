@@ -1,7 +1,8 @@
 """The simulated experiment: reproducibility, outputs, parameter checks, capture rule.
 
 Fast runs use the baselines (no policy solve): the conditions are run by the ``greedy_ask``
-agent, which asks questions, so the pull path is exercised too.
+agent, which asks questions, so the pull path is exercised too; one test solves a tiny
+hierarchy and runs the experiment with it, in one worker and in two.
 """
 
 from __future__ import annotations
@@ -320,3 +321,35 @@ def test_example_runs_are_the_typical_ones():
     picked = _example(results, "hierarchy")
     assert {c: r.seed for c, r in picked.items()} == {"no_human": 2, "both": 2}
     assert _example(results, "never_ask") == {}
+
+
+def test_hierarchy_experiment_is_reproducible_across_workers(map_a, tmp_path):
+    """The solved hierarchy itself (loaded from a policy file in each worker, as `cnr
+    experiment` does) under the human conditions and the never-ask baseline: one worker and
+    two give the same bytes, PNGs included."""
+    from cnr.experiment.agents import PolicyFileLoader
+    from cnr.solve_cli import write_policy_set
+    from policies.solve_all import solve_policies
+
+    # Tiny settings: reproducibility, not policy quality, is under test.
+    ps, _ = solve_policies(map_a, seed=5, n_beliefs=8, max_iterations=2, upper_n_beliefs=20,
+                           upper_max_iterations=30)
+    path = tmp_path / "mapA.policy.json.gz"
+    write_policy_set(path, ps)
+    loader = PolicyFileLoader(str(path))
+
+    def run(out, workers):
+        return run_experiment(map_a, 2, ["kitchen"], ("pull_only", "both"), ("never_ask",),
+                              workers, out, params=TINY, policy_loader=loader)
+
+    first = run(tmp_path / "one", 1)
+    run(tmp_path / "two", 2)
+    names = ["runs.csv", "summary.json", "steps_to_capture.png", "belief_track.png",
+             "statement_heatmap.png", "paths.png"]
+    for name in names:
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), \
+            name
+    assert {r.policy for r in first.runs} == {"hierarchy", "never_ask"}
+    asked = [r.questions_asked for r in first.runs if r.policy == "hierarchy"]
+    assert sum(asked) > 0  # the hierarchy's own questions went out
+    assert all(r.questions_asked == 0 for r in first.runs if r.policy == "never_ask")
