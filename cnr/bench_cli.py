@@ -43,6 +43,11 @@ def _with_progress(label: str, as_json: bool, run: Callable[[ProgressFn], T]) ->
         return run(lambda done, total: bar.update(task, completed=done, total=total))
 
 
+def _wide_console() -> Console:
+    """stdout at the terminal's width, or 140 columns when piped (wide result tables)."""
+    return Console(width=None if sys.stdout.isatty() else 140)
+
+
 def _map_a_logs() -> list[Any]:
     """The bundled real mapA runs, loaded."""
     from cnr.bench_fusion import bundled_logs
@@ -169,7 +174,7 @@ def bench_pull_ceiling_cmd(
     if as_json:
         _emit("cnr bench pull-ceiling", figures, True)
         return
-    console = Console(width=None if sys.stdout.isatty() else 140)
+    console = _wide_console()
     table = results_table(
         f"cnr bench pull-ceiling ({world.name}, {seeds} seeds per start room)",
         ("variant", "mean steps", "95% CI", "capture rate", "answers/step"), label_left=True)
@@ -228,7 +233,7 @@ def bench_pull_accuracy_cmd(
     if as_json:
         _emit("cnr bench pull-accuracy", figures, True)
         return
-    console = Console(width=None if sys.stdout.isatty() else 140)
+    console = _wide_console()
     table = results_table(
         f"cnr bench pull-accuracy ({world.name}, {seeds} seeds per start room)",
         ("accuracy", "push only", "pull only", "pull - push [95% CI]"))

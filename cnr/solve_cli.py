@@ -164,11 +164,9 @@ def solve(
         tasks: dict[str, TaskID] = {UPPER_TASK: bar.add_task("upper", total=upper_iterations)}
         for r in world.room_names():
             tasks[r] = bar.add_task(r, total=iterations)
-        best: dict[str, int] = {}
 
         def progress(task: str, done: int, total: int) -> None:
-            best[task] = max(best.get(task, 0), done)  # reports may arrive out of order
-            bar.update(tasks[task], completed=best[task], total=total)
+            bar.update(tasks[task], completed=done, total=total)
 
         try:
             policy_set, stats = solve_policies(

@@ -133,10 +133,10 @@ def _map_progress(world: Map, run: dict[str, Any],
     if progress is None:
         return None
     total = len(world.rooms) * run["max_iterations"] + run["upper_max_iterations"]
-    best: dict[str, int] = {}
+    done_by_task: dict[str, int] = {}
 
     def report(task: str, done: int, _total: int) -> None:
-        best[task] = max(best.get(task, 0), done)  # pool reports may arrive out of order
-        progress(world.name, min(sum(best.values()), total), total)
+        done_by_task[task] = done  # solve_policies' reports never go back
+        progress(world.name, min(sum(done_by_task.values()), total), total)
 
     return report

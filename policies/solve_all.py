@@ -29,7 +29,8 @@ from policies.vbpomdp_solver import SolveProgress, solve_room
 
 __all__ = ["UPPER_TASK", "Progress", "room_seeds", "solve_policies", "solve_upper"]
 
-#: progress(task, done, total): task is a room name or UPPER_TASK; done == total at the end.
+#: progress(task, done, total): task is a room name or UPPER_TASK; done never decreases for a
+#: task, and done == total at the end.
 Progress = Callable[[str, int, int], None]
 UPPER_TASK = "upper"
 # Worker processes report iterations through this queue, set once per process by the pool's
@@ -125,6 +126,7 @@ def solve_policies(
         raise ValueError(f"tol and upper_tol must be > 0, got {tol!r}, {upper_tol!r}")
     rooms = world.room_names()
     seeds = room_seeds(seed, len(rooms))
+    progress = _monotone(progress)
     t_wall = time.perf_counter()
     upper, upper_s = solve_upper(world, up, seeds[-1], n_beliefs=upper_n_beliefs,
                                  max_iterations=upper_max_iterations, tol=upper_tol,
@@ -159,6 +161,21 @@ def solve_policies(
     policy_set = PolicySet(world.name, world.digest, up, rp, fp, upper, room_policies,
                            info=info)
     return policy_set, stats
+
+
+def _monotone(progress: Progress | None) -> Progress | None:
+    """``progress`` with stale reports dropped: a worker's queued iteration can arrive after
+    its room was reported finished."""
+    if progress is None:
+        return None
+    best: dict[str, int] = {}
+
+    def report(task: str, done: int, total: int) -> None:
+        if done >= best.get(task, 0):
+            best[task] = done
+            progress(task, done, total)
+
+    return report
 
 
 def _solve_pool(

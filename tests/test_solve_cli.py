@@ -153,3 +153,25 @@ def test_doubled_map_has_twice_the_rooms_and_is_valid(map_a: Map) -> None:
 
     assert len(RoomPOMDP.build(d, "library 2", RoomPOMDPParams()).questions) == len(
         RoomPOMDP.build(map_a, "library", RoomPOMDPParams()).questions)
+
+
+def test_solve_progress_never_goes_back(map_a: Map) -> None:
+    """A pool worker's queued iteration can arrive after its room was reported finished;
+    solve_policies drops such stale reports, so a progress bar never runs backwards."""
+    from policies.solve_all import _monotone
+
+    seen: list[tuple[str, int, int]] = []
+    report = _monotone(lambda t, d, n: seen.append((t, d, n)))
+    assert report is not None
+    for item in (("study", 1, 2), ("study", 2, 2), ("study", 1, 2), ("upper", 3, 30)):
+        report(*item)
+    assert seen == [("study", 1, 2), ("study", 2, 2), ("upper", 3, 30)]
+
+    reports: list[tuple[str, int, int]] = []
+    solve_policies(map_a, seed=1, n_beliefs=6, max_iterations=2, workers=2, upper_n_beliefs=10,
+                   upper_max_iterations=5, progress=lambda t, d, n: reports.append((t, d, n)))
+    last: dict[str, int] = {}
+    for task, done, _ in reports:
+        assert done >= last.get(task, 0), (task, done)
+        last[task] = done
+    assert last == {**{r: 2 for r in map_a.room_names()}, "upper": 5}
