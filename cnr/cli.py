@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from cnr import serve_cli, solve_cli
-from cnr.bench_cli import bench_app
+from cnr.bench.cli import bench_app
 from cnr.experiment import cli as experiment_cli
 from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
@@ -30,7 +30,6 @@ robot_agent_cli.register(app)  # robot, camera
 solve_cli.register(app)  # solve
 experiment_cli.register(app)  # experiment
 
-BUNDLED_LOGS = Path(__file__).parent / "data" / "logs"
 
 
 def _expand(paths: list[Path]) -> list[Path]:
@@ -68,7 +67,7 @@ def replay(
     from cnr.replay_export import is_export, replay_export
     from cnr.replay_log import LogError, load_log
     from maps import bundled_map_path
-    from policies.map_loader import MapError, load_map
+    from maps.loader import MapError, load_map
 
     exports = [p for p in (logs or []) if is_export(p)]
     if exports:
@@ -81,6 +80,8 @@ def replay(
             raise typer.Exit(2) from None
         typer.echo(json.dumps(out if len(out) > 1 else out[0], indent=2, default=str))
         return
+    from cnr.replay_log import BUNDLED_LOGS
+
     paths = _expand(logs or [BUNDLED_LOGS / "mapA"])
     if not paths:
         raise typer.BadParameter("no log files found")

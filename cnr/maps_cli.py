@@ -9,8 +9,8 @@ from typing import Annotated
 import typer
 
 from maps import resolve_map_path
-from policies.map_cnr2 import KNOWN_COP_STARTS
-from policies.map_loader import (
+from maps.import_cnr2 import KNOWN_COP_STARTS
+from maps.loader import (
     DOCUMENT,
     FORMAT_ID,
     MapError,
@@ -21,7 +21,7 @@ from policies.map_loader import (
     parse_map,
     read_yaml,
 )
-from policies.map_model import Map
+from maps.model import Map
 
 maps_app = typer.Typer(
     help="Check building maps; convert the original testbed's maps to the cnr-map/1 format.",

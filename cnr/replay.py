@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 
 from cnr.replay_log import ReplayLog
-from policies.codebook import Codebook, CodebookError, Statement, parse_statement
-from policies.fusion import StepInput, fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture, moments
-from policies.map_model import Map
-from policies.room_probability import exact_mass, hard_assignment, total_variation
-from policies.scoring import Score, score, summarize
+from maps.model import Map
+from policies.belief.codebook import Codebook, CodebookError, Statement, parse_statement
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass, hard_assignment, total_variation
+from policies.belief.scoring import Score, score, summarize
+from policies.mixtures.gaussian import GaussianMixture, moments
 
 
 @dataclass(frozen=True, slots=True)

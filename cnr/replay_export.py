@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from policies.codebook import Codebook
-from policies.fusion import fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import moments
-from policies.room_probability import exact_mass
+from policies.belief.codebook import Codebook
+from policies.belief.filter_step import fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import moments
 
 
 def is_export(path: Path) -> bool:
@@ -28,7 +28,7 @@ def is_export(path: Path) -> bool:
 def replay_export(path: Path) -> dict[str, Any]:
     """Fuse every step of the export at ``path``; compare with its logged belief summaries."""
     from maps import bundled_map_path
-    from policies.map_loader import load_map
+    from maps.loader import load_map
     from server.export import read_exported_events
     from server.session_replay import step_inputs_from_events
 

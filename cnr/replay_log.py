@@ -17,7 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from policies.gaussian_mixture import GaussianMixture, from_weights, marginal
+from policies.mixtures.gaussian import GaussianMixture, from_weights, marginal
+
+#: The real testbed runs bundled with the package, one folder per map.
+BUNDLED_LOGS = Path(__file__).parent / "data" / "logs"
 
 
 class LogError(ValueError):
@@ -115,3 +118,8 @@ def load_log(path: str | Path) -> ReplayLog:
         run=str(data.get("run", "")),
         steps=tuple(steps),
     )
+
+
+def bundled_logs(map_name: str = "mapA") -> list[Path]:
+    """The real runs bundled for ``map_name`` (none for a map the testbed did not log)."""
+    return sorted((BUNDLED_LOGS / map_name).glob("*.json"))

@@ -1,18 +1,14 @@
 """``cnr solve MAP``: solve all room policies and the upper policy of a map into one file.
 
-The file is gzip JSON (``policies.policy_store`` format, with map digest, parameters and
-solver versions), written atomically (temp file + rename) so a reader never sees half a
-file. ``load_policy_set`` refuses a file solved for another map, other parameters or another
-solver version; ``cnr solve MAP --check`` does that check from the command line (exit 2).
+The file (``server.policy_file``) is gzip JSON with the map digest, the parameters and a
+digest of the solver's code; a file solved for another map, other parameters or other code
+is refused, and ``cnr solve MAP --check`` does that check from the command line (exit 2).
 """
 
 from __future__ import annotations
 
-import gzip
 import json
-import os
 import sys
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -23,74 +19,20 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedCo
 from rich.table import Table
 
 from maps import resolve_map_path
-from policies.fusion_params import FusionParams
-from policies.map_loader import MapError, load_map
-from policies.map_model import Map
-from policies.policy_store import PolicySet, StalePolicyError
-from policies.room_pomdp import RoomPOMDPParams
-from policies.room_pomdp_upper import UpperParams
+from maps.loader import MapError, load_map
+from policies.planning.policy_store import StalePolicyError
+from policies.planning.room_pomdp import RoomPOMDPParams
+from server.policy_file import (
+    PolicyFileError,
+    default_policy_path,
+    load_policy_set,
+    write_policy_set,
+)
 
-__all__ = ["DATA_DIR", "default_policy_path", "load_policy_set", "read_policy_file",
-           "register", "write_policy_set"]
+__all__ = ["register", "solve"]
 
-DATA_DIR = Path("cnr-data")
 #: The original deployed policies (paper's testbed): per room 37-55 alphas of 12-29 mixands.
 ORIGINAL_SIZE = "37-55 alphas x 12-29 mixands"
-
-
-class PolicyFileError(ValueError):
-    """A policy file that cannot be read at all (missing, not gzip, not JSON)."""
-
-
-def default_policy_path(world: Map, data_dir: Path = DATA_DIR) -> Path:
-    return data_dir / "policies" / f"{world.name}.policy.json.gz"
-
-
-def write_policy_set(path: Path, policy_set: PolicySet) -> int:
-    """Write gzip JSON atomically; returns the file size in bytes."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = json.dumps(policy_set.to_dict(), separators=(",", ":")).encode("utf-8")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp's 0600 would survive the rename
-        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz:
-            gz.write(data)
-            gz.flush()
-            raw.flush()
-            os.fsync(raw.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path.stat().st_size
-
-
-def read_policy_file(path: Path) -> dict[str, Any]:
-    try:
-        with gzip.open(path, "rt", encoding="utf-8") as fh:
-            data = json.load(fh)
-    except FileNotFoundError:
-        raise PolicyFileError(f"{path}: no policy file; solve it with `cnr solve`") from None
-    except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PolicyFileError(f"{path}: not a gzip JSON policy file ({e})") from None
-    if not isinstance(data, dict):
-        raise PolicyFileError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
-
-
-def load_policy_set(
-    path: Path, world: Map, upper_params: UpperParams | None = None,
-    room_params: RoomPOMDPParams | None = None, fusion_params: FusionParams | None = None,
-) -> PolicySet:
-    """The policy set in ``path`` for ``world`` and the live parameters; raises
-    ``StalePolicyError`` (naming what differs) or ``PolicyFileError``."""
-    data = read_policy_file(path)
-    try:
-        return PolicySet.from_dict(data, world, upper_params, room_params, fusion_params)
-    except StalePolicyError as e:
-        raise StalePolicyError(f"{path}: {e}") from None
-    except (KeyError, TypeError, ValueError) as e:
-        raise PolicyFileError(f"{path}: malformed policy file ({type(e).__name__}: {e})") from None
 
 
 def _fail(console: Console, message: str) -> None:
@@ -131,7 +73,7 @@ def solve(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Solve every room policy and the upper policy of a map, and write them to one file."""
-    from policies.solve_all import UPPER_TASK, solve_policies
+    from policies.planning.solve_map import UPPER_TASK, solve_policies
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:

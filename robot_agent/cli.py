@@ -16,7 +16,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from policies.map_model import Map
+from maps.model import Map
 from robot_agent.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings
 
 STATUS_EVERY_S = 5.0
@@ -54,7 +54,7 @@ KeyOpt = Annotated[Path | None, typer.Option(help="TLS private key (PEM), for mu
 
 def _load_world(name_or_path: str) -> Map:
     from maps import BUNDLED, resolve_map_path
-    from policies.map_loader import load_map
+    from maps.loader import load_map
 
     path = resolve_map_path(name_or_path)
     if not path.exists():

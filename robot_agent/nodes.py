@@ -18,7 +18,7 @@ from typing import Any, Self
 import numpy as np
 import zenoh
 
-from policies.map_model import Camera, Map, Pose2D
+from maps.model import Camera, Map, Pose2D
 from robot_agent import wire
 from robot_agent.render import render_camera_frame, render_cop_frame
 from robot_agent.sim_world import (

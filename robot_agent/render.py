@@ -13,7 +13,7 @@ import math
 import numpy as np
 from PIL import Image, ImageColor, ImageDraw
 
-from policies.map_model import Camera, Map, MapObject, Pose2D
+from maps.model import Camera, Map, MapObject, Pose2D
 from robot_agent.sim_world import Point, camera_sees, line_of_sight, wall_array, wrap_angle
 
 Size = tuple[int, int]

@@ -38,7 +38,9 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from policies.codebook import (
+from maps.geometry import polygon_area
+from maps.model import Camera, Map, Pose2D
+from policies.belief.codebook import (
     COP,
     SIDE_RELATIONS,
     ReferenceKind,
@@ -46,10 +48,8 @@ from policies.codebook import (
     StatementSource,
     make_statement,
 )
-from policies.fusion_params import FusionParams
-from policies.geometry import polygon_area
-from policies.map_model import Camera, Map, Pose2D
-from policies.observation_models import Relation
+from policies.belief.observation_models import Relation
+from policies.belief.params import FusionParams
 from policies.param_checks import check_numbers
 from robot_agent.statement_truth import as_pose_array, as_xy, statement_holds, statement_region
 

@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from policies.map_model import TOL_M, Camera, Door, Map, Pose2D
+from maps.model import TOL_M, Camera, Door, Map, Pose2D
 
 Point = tuple[float, float]
 RobberMode = Literal["random", "goal"]

@@ -1,6 +1,6 @@
 """The true answer of a structured statement, with crisp geometry.
 
-The fusion (policies.codebook) turns a statement into a convex region and a soft softmax
+The fusion (policies.belief.codebook) turns a statement into a convex region and a soft softmax
 likelihood around it. The simulator's truth must mean the same thing, so it uses the very same
 region (``Codebook.region``: room polygons for "inside"; the object's side wedge of depth
 ``FusionParams.relation_depth_m`` cut to the object's room; the cop's side wedge from its pose)
@@ -12,11 +12,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from policies.codebook import Codebook, Statement
-from policies.fusion_params import FusionParams
-from policies.geometry import points_in_convex, polygon_halfplanes
-from policies.map_geometry import point_segment_distance
-from policies.map_model import Map, Pose2D
+from maps.geometry import halfplanes, point_segment_distance, points_in_convex
+from maps.model import Map, Pose2D
+from policies.belief.codebook import Codebook, Statement
+from policies.belief.params import FusionParams
 
 __all__ = [
     "as_pose_array", "as_xy", "flip_distance_m", "statement_holds", "statement_holds_at",
@@ -126,7 +125,7 @@ def flip_distance_m(
     dist = np.array([point_segment_distance(p, tuple(a), tuple(b)) for a, b in ends])
     if not points_in_convex(region, xy[None, :])[0]:
         return float(dist.min())
-    normals, _ = polygon_halfplanes(region)  # edge i runs from vertex i to i + 1
+    normals, _ = halfplanes(region)  # edge i runs from vertex i to i + 1
     probe = [(a + b) / 2 + _OUTSIDE_PROBE_M * n for (a, b), n in zip(ends, normals, strict=True)]
     crossable = np.array([world.room_at(float(x), float(y)) is not None for x, y in probe])
     return float(dist[crossable].min()) if crossable.any() else float("inf")

@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from policies.gaussian_mixture import GaussianMixture, moments
-from policies.map_model import Map
-from policies.room_probability import exact_mass
+from maps.model import Map
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import GaussianMixture, moments
 from server.heatmap import Bounds, as_picture, belief_heatmap, heatmap_png
 
 #: Heatmap cells along the map's longer side: ~5k density evaluations per step and session

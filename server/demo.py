@@ -10,7 +10,6 @@ hierarchical policy when the solved file lands.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
 import secrets
 import signal
@@ -22,7 +21,8 @@ from collections.abc import Iterator
 from typing import Any
 
 from server.event_payloads import Condition
-from server.planner import load_hierarchical, policy_path
+from server.planner import load_hierarchical
+from server.policy_file import default_policy_path
 from server.sessions import FINAL
 from server.settings import Settings, split_csv
 
@@ -80,8 +80,8 @@ def _solve_in_background(app: Any, settings: Settings,
     The process is returned so that the demo can stop it when it stops itself."""
     manager = app.state.manager
     world = manager.worlds["mapA"]
-    path = policy_path(world, settings.policy_dir or settings.data_dir)
-    if path.is_file() or importlib.util.find_spec("cnr.solve_cli") is None:
+    path = default_policy_path(world, settings.policy_dir or settings.data_dir)
+    if path.is_file():
         return None
     print(f"solving the map A policies into {path} (fallback planner until done)")
     proc = start_process([*CNR, "solve", "mapA", "--out", str(path)])

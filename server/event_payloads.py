@@ -13,8 +13,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from policies.codebook import ReferenceKind
-from policies.observation_models import Relation
+from policies.belief.codebook import ReferenceKind
+from policies.belief.observation_models import Relation
 
 
 class Condition(StrEnum):
@@ -61,7 +61,7 @@ class _Payload(BaseModel):
 
 
 def _check_relation(relation: Relation, kind: ReferenceKind) -> None:
-    # The codebook's rule (policies.codebook.make_statement), checkable without the map.
+    # The codebook's rule (policies.belief.codebook.make_statement), checkable without the map.
     if (kind is ReferenceKind.ROOM) != (relation is Relation.INSIDE):
         raise ValueError(
             f"relation {relation.value!r} does not fit reference kind {kind.value!r}: "

@@ -20,7 +20,7 @@ from matplotlib import colormaps
 from numpy.typing import NDArray
 from PIL import Image
 
-from policies.gaussian_mixture import GaussianMixture, density, marginal
+from policies.mixtures.gaussian import GaussianMixture, density, marginal
 
 FloatArray = NDArray[np.float64]
 Bounds = tuple[float, float, float, float]
@@ -55,7 +55,7 @@ def belief_heatmap(
     """The normalised mixture's position density on a grid of cell centres.
 
     ``p(x_i, y_j) = sum_k w_k N([x_i, y_j]; mu_k, Sigma_k) / sum_k w_k`` (ALGORITHMS.md,
-    "Gaussian mixtures"), evaluated with :func:`policies.gaussian_mixture.density`. A mixture
+    "Gaussian mixtures"), evaluated with :func:`policies.mixtures.gaussian.density`. A mixture
     over more than (x, y) is first marginalised onto its first two dimensions.
     Returns ``density (ny, nx)`` [1/m^2] and the bounds the cells cover (see
     :func:`grid_centres`).

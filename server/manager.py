@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from maps import BUNDLED, bundled_map_path
-from policies.map_loader import load_map
-from policies.map_model import Map
-from policies.observation_models import clipped, viewcone_polygon
+from maps.loader import load_map
+from maps.model import Map
+from policies.belief.observation_models import clipped, viewcone_polygon
 from robot_agent import wire
 from server.event_payloads import Condition
 from server.planner import Planner, make_planner

@@ -3,24 +3,25 @@
 The fallback drives the cop to the room holding the most probability mass (exact Gaussian
 mass over the room polygons) through the door waypoints, and asks "Is the robber inside
 <room>?" about the rooms whose mass is most uncertain (largest ``p (1 - p)``). When
-``policies.hierarchy`` exists and a solved policy file is found, :func:`make_planner` returns
+``policies.planning.hierarchy`` exists and a solved policy file is found, :func:`make_planner`
+returns
 the hierarchical POMDP policy instead.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from policies.codebook import ReferenceKind
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_model import Map
-from policies.observation_models import Relation
-from policies.room_paths import waypoints
-from policies.room_probability import exact_mass
+from maps.model import Map
+from policies.belief.codebook import ReferenceKind
+from policies.belief.observation_models import Relation
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import GaussianMixture
+from policies.planning.room_paths import waypoints
+from server.policy_file import default_policy_path, load_policy_set
 
 log = logging.getLogger(__name__)
 Point = tuple[float, float]
@@ -82,7 +83,8 @@ class FallbackPlanner:
 
 
 class HierarchicalPlanner:
-    """Adapter from ``policies.hierarchy.HierarchicalPolicy`` to :class:`Planner`; falls back
+    """Adapter from ``policies.planning.hierarchy.HierarchicalPolicy`` to :class:`Planner`; falls
+    back
     to the greedy planner for a step it cannot decide (cop pose unknown or in a doorway)."""
 
     name = "hierarchical"
@@ -110,23 +112,14 @@ class HierarchicalPlanner:
         return Plan(str(d.search_room), pts[-1], tuple(pts[:-1]), qs)
 
 
-def policy_path(world: Map, data_dir: Path) -> Path:
-    """Where ``cnr solve`` caches the policy of ``world`` under ``data_dir``."""
-    return data_dir / "policies" / f"{world.name}.policy.json.gz"
-
-
 def load_hierarchical(world: Map, data_dir: Path | None) -> Planner | None:
     """The hierarchical planner from ``data_dir``'s cached policy file, or None (logged)."""
-    if data_dir is None or importlib.util.find_spec("policies.hierarchy") is None:
+    if data_dir is None:
         return None
-    if importlib.util.find_spec("cnr.solve_cli") is None:
-        return None
-    path = policy_path(world, data_dir)
+    path = default_policy_path(world, data_dir)
     if not path.is_file():
         return None
     try:
-        from cnr.solve_cli import load_policy_set
-
         policy = load_policy_set(path, world).hierarchy(world)
     except Exception as err:  # stale or unreadable policy file: fall back, and say so
         log.warning("hierarchical policy unavailable for %s (%s); using the fallback planner",

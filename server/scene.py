@@ -22,7 +22,7 @@ import viser
 from matplotlib.colors import to_rgb
 from numpy.typing import ArrayLike, NDArray
 
-from policies.map_model import Camera, Map
+from maps.model import Camera, Map
 from server.heatmap import BeliefThrottle, Bounds, as_picture
 
 WALL_HEIGHT_M = 1.0  # low walls: the operator looks into rooms from above at an angle

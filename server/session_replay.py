@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from policies.codebook import Codebook, Statement, StatementSource, make_statement
-from policies.fusion import StepInput, fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_model import Map
+from maps.model import Map
+from policies.belief.codebook import Codebook, Statement, StatementSource, make_statement
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.mixtures.gaussian import GaussianMixture
 from server.event_payloads import EventKind
 
 #: At most this many questions are open; asking another withdraws the oldest.
@@ -128,11 +128,12 @@ def replay_inputs_from_export(path: Path | str, world: Map | None = None) -> lis
     """The fusion inputs of every policy step of an exported session (``cnr export``), in order.
 
     ``world`` defaults to the bundled map the session names; feeding the returned inputs to
-    :func:`policies.fusion.fusion_step` from :func:`policies.fusion.initial_belief` (default
+    :func:`policies.belief.filter_step.fusion_step` from
+    :func:`policies.belief.filter_step.initial_belief` (default
     :class:`FusionParams`) reproduces the live session's belief.
     """
     from maps import bundled_map_path
-    from policies.map_loader import load_map
+    from maps.loader import load_map
     from server.export import read_exported_events
 
     session, events = read_exported_events(path)

@@ -16,10 +16,10 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from policies.codebook import Codebook, StatementSource, make_statement
-from policies.fusion import fusion_step
-from policies.fusion_params import FusionParams
-from policies.map_model import Map
+from maps.model import Map
+from policies.belief.codebook import Codebook, StatementSource, make_statement
+from policies.belief.filter_step import fusion_step
+from policies.belief.params import FusionParams
 from robot_agent import wire
 from server.belief_view import belief_view
 from server.event_payloads import Condition, EventKind

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from maps import bundled_map_path
-from policies.map_loader import load_map
-from policies.map_model import Map
+from maps.loader import load_map
+from maps.model import Map
 
 LOG_DIR = Path(__file__).resolve().parents[1] / "cnr" / "data" / "logs" / "mapA"
 

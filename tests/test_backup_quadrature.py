@@ -20,12 +20,12 @@ import itertools
 import numpy as np
 import pytest
 
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_loader import parse_map
-from policies.map_model import Map
-from policies.room_pomdp import RoomPOMDP, RoomPOMDPParams
-from policies.signed_mixture import SignedMixture
-from policies.vbpomdp_solver import (
+from maps.loader import parse_map
+from maps.model import Map
+from policies.mixtures.gaussian import GaussianMixture
+from policies.mixtures.signed import SignedMixture
+from policies.planning.room_pomdp import RoomPOMDP, RoomPOMDPParams
+from policies.planning.room_solver import (
     OBSERVATIONS,
     _BeliefSet,
     _Pieces,

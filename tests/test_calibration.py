@@ -18,10 +18,10 @@ from cnr.cli import app
 from cnr.experiment.calibration import log_figures, room_gain_nats, sim_figures
 from cnr.experiment.episode import EpisodeParams
 from cnr.replay_log import load_log
-from policies.codebook import Codebook, StatementSource, make_statement
-from policies.fusion import StepInput, initial_belief
-from policies.fusion_params import FusionParams
-from policies.room_probability import exact_mass
+from policies.belief.codebook import Codebook, StatementSource, make_statement
+from policies.belief.filter_step import StepInput, initial_belief
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
 from robot_agent.sim_world import RobberSim
 
 
@@ -63,7 +63,7 @@ def test_log_figures_count_what_the_logs_hold(map_a, log_paths):
     assert yes > 0 and figs["yes_answers_true"] < figs["answers_true"]
     assert figs["robber_room_changes_per_100_steps"] > 0
     # The upper POMDP's per-step rates are these figures, rounded.
-    from policies.room_pomdp_upper import UpperParams
+    from policies.planning.room_graph_pomdp import UpperParams
 
     assert figs["robber_room_stay_per_step"] == pytest.approx(UpperParams().p_stay, abs=0.005)
     assert figs["capture_per_same_room_step"] == pytest.approx(UpperParams().p_detect, abs=0.005)
@@ -82,7 +82,7 @@ def test_room_gain_is_the_change_in_the_true_rooms_log_probability(map_a):
     assert gain_true is not None and gain_false is not None
     assert gain_true > 0.5 and gain_false < -0.5
     # A probability cannot pass 1: the gain is bounded by -log of the room's prior share.
-    from policies.fusion import fusion_step
+    from policies.belief.filter_step import fusion_step
 
     prior = exact_mass(fusion_step(belief, step, codebook).belief, map_a)["kitchen"]
     assert gain_true < -math.log(prior)

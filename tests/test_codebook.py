@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from policies.codebook import (
+from maps.model import Map
+from policies.belief.codebook import (
     Codebook,
     CodebookError,
     ReferenceKind,
@@ -16,9 +17,8 @@ from policies.codebook import (
     make_statement,
     parse_statement,
 )
-from policies.fusion_params import FusionParams
-from policies.map_model import Map
-from policies.observation_models import Relation
+from policies.belief.observation_models import Relation
+from policies.belief.params import FusionParams
 
 
 def _all_strings(paths: list[Path]) -> list[str]:

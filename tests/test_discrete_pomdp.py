@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.discrete_pomdp import DiscretePOMDP, belief_update, check_belief, tiger
+from policies.planning.discrete_pomdp import DiscretePOMDP, belief_update, check_belief, tiger
 
 
 def random_pomdp(rng: np.random.Generator, s: int = 3, a: int = 2, o: int = 2,

@@ -29,9 +29,9 @@ from cnr.experiment.episode import (
     answer_statement,
 )
 from cnr.experiment.runner import bootstrap_ci, plan_runs, run_experiment
-from policies.codebook import StatementSource, make_statement
-from policies.map_model import Map
-from policies.room_paths import trim_passed
+from maps.model import Map
+from policies.belief.codebook import StatementSource, make_statement
+from policies.planning.room_paths import trim_passed
 from robot_agent.sim_human import Answer
 from robot_agent.sim_world import viewcone_sees
 
@@ -251,9 +251,8 @@ def test_default_start_rooms_are_the_papers(map_a):
     bundled logs do); a map the paper did not run falls back to the farthest rooms."""
     from dataclasses import replace
 
-    from cnr.bench_fusion import bundled_logs
     from cnr.experiment.cli import default_start_rooms, far_rooms
-    from cnr.replay_log import load_log
+    from cnr.replay_log import bundled_logs, load_log
 
     assert default_start_rooms(map_a) == ["library", "study", "kitchen"]
     logged = set()
@@ -274,7 +273,7 @@ class _RankedRooms:
         self.calls: list[int] = []
 
     def decide(self, belief, pose, n_questions: int, keep_search=None):
-        from policies.hierarchy import Decision, RankedQuestion
+        from policies.planning.hierarchy import Decision, RankedQuestion
 
         self.calls.append(n_questions)
         rooms = self.world.room_names()
@@ -328,8 +327,8 @@ def test_hierarchy_experiment_is_reproducible_across_workers(map_a, tmp_path):
     experiment` does) under the human conditions and the never-ask baseline: one worker and
     two give the same bytes, PNGs included."""
     from cnr.experiment.agents import PolicyFileLoader
-    from cnr.solve_cli import write_policy_set
-    from policies.solve_all import solve_policies
+    from policies.planning.solve_map import solve_policies
+    from server.policy_file import write_policy_set
 
     # Tiny settings: reproducibility, not policy quality, is under test.
     ps, _ = solve_policies(map_a, seed=5, n_beliefs=8, max_iterations=2, upper_n_beliefs=20,

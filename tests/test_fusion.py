@@ -7,16 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.codebook import Codebook, StatementSource, make_statement
-from policies.fusion import StepInput, fusion_step, initial_belief, viewcone_likelihood
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import gaussian
-from policies.grid_filter import GridBelief, hellinger, region_mass, update
-from policies.grid_fusion import map_grid
-from policies.map_model import Map
-from policies.observation_models import Likelihood
-from policies.observation_update import update as gm_update
-from policies.room_probability import exact_mass
+from maps.model import Map
+from policies.belief.codebook import Codebook, StatementSource, make_statement
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief, viewcone_likelihood
+from policies.belief.grid import GridBelief, region_mass
+from policies.belief.grid_filter import hellinger, update
+from policies.belief.grid_step import map_grid
+from policies.belief.observation_models import Likelihood
+from policies.belief.observe import update as gm_update
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import gaussian
 
 PARAMS = FusionParams()
 COP = (0.5, 0.2, np.pi)  # in the hallway, looking west

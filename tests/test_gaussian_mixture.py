@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
-from policies.gaussian_mixture import (
+from policies.mixtures.gaussian import (
     GaussianMixture,
     from_weights,
     gaussian,

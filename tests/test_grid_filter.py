@@ -1,4 +1,5 @@
-"""Tests of the fine-grid Bayes filter (policies.grid_filter), the mixture fusion's ground truth.
+"""Tests of the fine-grid Bayes filter (policies.belief.grid_filter), the mixture fusion's ground
+truth.
 
 Tolerances come from the discretisation and are stated per test. Two facts recur:
 
@@ -19,21 +20,17 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.special import expit
 
-import policies.gaussian_mixture as gmm
-from policies.grid_filter import (
-    Grid,
-    GridBelief,
+import policies.mixtures.gaussian as gmm
+from policies.belief.grid import Grid, GridBelief, log_density_at, moments, region_mass
+from policies.belief.grid_filter import (
     _random_walk_mass,
     hellinger,
     hellinger_grids,
-    log_density_at,
-    moments,
     predict,
-    region_mass,
     update,
     update_log,
 )
-from policies.softmax import from_halfplanes, polygon_halfplanes
+from policies.belief.softmax import from_halfplanes, halfplanes
 
 ARENA = (0.0, 0.0, 10.0, 5.0)  # the 10 m x 5 m benchmark arena
 
@@ -309,7 +306,7 @@ def test_update_polygon_softmax_against_monte_carlo() -> None:
         [[4.0, 2.5], [5.2, 2.0]],
         [[[0.25, 0.05], [0.05, 0.16]], [[0.09, 0.0], [0.0, 0.09]]],
     )
-    normals, offsets = polygon_halfplanes([[3.5, 1.5], [5.5, 2.0], [4.2, 3.5]])
+    normals, offsets = halfplanes([[3.5, 1.5], [5.5, 2.0], [4.2, 3.5]])
     sm = from_halfplanes(normals, offsets, 4.0, ("e0", "e1", "e2"))
     post, log_z = update(GridBelief.from_mixture(arena(0.05), prior), lambda x: sm.probs(x)[:, 0])
 

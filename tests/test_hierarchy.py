@@ -1,4 +1,4 @@
-"""The hierarchical policy (policies.hierarchy) on mapA with cheaply solved policies."""
+"""The hierarchical policy (policies.planning.hierarchy) on mapA with cheaply solved policies."""
 
 from __future__ import annotations
 
@@ -11,16 +11,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.codebook import ReferenceKind, Statement, StatementSource, make_statement
-from policies.gaussian_mixture import GaussianMixture
-from policies.hierarchy import Decision, HierarchicalPolicy, HierarchyParams, merge_questions
-from policies.hierarchy_bench import bench_hierarchy, bench_solve_scaling, deployed_settings
-from policies.map_model import Map
-from policies.policy_store import PolicySet
-from policies.room_paths import room_path
-from policies.room_pomdp_upper import build_upper_pomdp
-from policies.room_probability import exact_mass
-from policies.solve_all import solve_policies
+from cnr.bench.hierarchy import bench_hierarchy, bench_solve_scaling, deployed_settings
+from maps.model import Map
+from policies.belief.codebook import ReferenceKind, Statement, StatementSource, make_statement
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import GaussianMixture
+from policies.planning.hierarchy import (
+    Decision,
+    HierarchicalPolicy,
+    HierarchyParams,
+    merge_questions,
+)
+from policies.planning.policy_store import PolicySet
+from policies.planning.room_graph_pomdp import build_upper_pomdp
+from policies.planning.room_paths import room_path
+from policies.planning.solve_map import solve_policies
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +139,7 @@ def test_cop_in_the_search_room_follows_the_room_policy(
 
 
 def test_step_is_clipped_at_the_wall(map_a: Map, hier: HierarchicalPolicy) -> None:
-    from policies.room_pomdp import Move
+    from policies.planning.room_pomdp import Move
 
     x1 = map_a.room("library").bounds[2]
     p = hier.clip_step("library", (x1 - 0.2, -1.5), Move.EAST, 0.5)

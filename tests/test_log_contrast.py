@@ -9,10 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from cnr.bench_fusion import bundled_logs
 from cnr.experiment.episode import EpisodeResult
 from cnr.experiment.log_contrast import LogRun, contrast, log_runs, permutation_p
-from cnr.replay_log import load_log
+from cnr.replay_log import bundled_logs, load_log
 
 ROOMS = ("library", "study", "kitchen")
 

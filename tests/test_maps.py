@@ -16,10 +16,10 @@ from typer.testing import CliRunner
 
 from cnr.maps_cli import maps_app
 from maps import BUNDLED, bundled_map_path
-from policies import map_geometry as geo
-from policies.map_cnr2 import MIN_DOOR_WIDTH_M, Wall, derive_doors
-from policies.map_loader import MapError, dump_map_yaml, load_map, parse_map, to_yaml_dict
-from policies.map_model import Map, MapObject, Room, content_digest
+from maps import geometry as geo
+from maps.import_cnr2 import MIN_DOOR_WIDTH_M, Wall, derive_doors
+from maps.loader import MapError, dump_map_yaml, load_map, parse_map, to_yaml_dict
+from maps.model import Map, MapObject, Room, content_digest
 
 ORIGINALS = Path("/work/shared/reference/cnr2/maps")
 needs_originals = pytest.mark.skipif(not ORIGINALS.is_dir(), reason="reference maps absent")
@@ -131,7 +131,7 @@ def test_face_halfplanes_order_front_right_behind_left(mapa: Map) -> None:
 def test_footprint_is_ccw_and_matches_the_faces() -> None:
     o = MapObject("box", "r", (1.0, 2.0), (0.4, 0.2), 0.7, "rectangle", "red")
     poly = o.footprint_polygon_xy()
-    assert geo.signed_area(poly) == pytest.approx(0.08)
+    assert geo.polygon_area(poly) == pytest.approx(0.08)
     normals, offsets = o.face_halfplanes()
     for v in poly:  # every corner lies on two faces and inside the other two
         d = normals @ np.array(v) + offsets

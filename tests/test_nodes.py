@@ -19,7 +19,7 @@ import pytest
 import zenoh
 from PIL import Image
 
-from policies.map_model import Map
+from maps.model import Map
 from robot_agent import wire
 from robot_agent.nodes import CameraNode, CopNode, RobberNode
 from robot_agent.zenoh_config import ZenohSettings

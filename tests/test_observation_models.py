@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.geometry import box_polygon, rotation
-from policies.observation_models import Relation, region_model, side_region, viewcone_polygon
+from maps.geometry import box_polygon, rotation
+from policies.belief.observation_models import Relation, region_model, side_region, viewcone_polygon
 
 
 def test_side_regions_of_a_box_facing_north() -> None:
@@ -39,7 +39,7 @@ def test_steepness_does_not_depend_on_frame_or_size(
 ) -> None:
     # A point 0.3 m outside the right face of boxes of any size, anywhere, any rotation:
     # its log-odds of "outside that face" vs "inside" is k * 0.3 exactly.
-    box = box_polygon(-scale, -scale, scale, scale)
+    box = np.asarray(box_polygon(-scale, -scale, scale, scale))
     r = rotation(angle)
     poly = box @ r.T + np.asarray(shift)
     model = region_model(poly, k)

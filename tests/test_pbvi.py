@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.discrete_pomdp import DiscretePOMDP, belief_update, tiger
-from policies.pbvi import (
+from policies.planning.discrete_pomdp import DiscretePOMDP, belief_update, tiger
+from policies.planning.pbvi import (
     AlphaPolicy,
     blind_lower_bound,
     default_beliefs,

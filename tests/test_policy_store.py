@@ -9,14 +9,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_loader import parse_map, to_yaml_dict
-from policies.map_model import Map
-from policies.policy_store import PolicySet, StalePolicyError
-from policies.room_pomdp import RoomPOMDPParams
-from policies.room_pomdp_upper import UpperParams
-from policies.solve_all import solve_policies
+from maps.loader import parse_map, to_yaml_dict
+from maps.model import Map
+from policies.belief.params import FusionParams
+from policies.mixtures.gaussian import GaussianMixture
+from policies.planning.policy_store import PolicySet, StalePolicyError
+from policies.planning.room_graph_pomdp import UpperParams
+from policies.planning.room_pomdp import RoomPOMDPParams
+from policies.planning.solve_map import solve_policies
 
 
 @pytest.fixture(scope="module")
@@ -84,21 +84,16 @@ def test_stale_parameters_are_named(map_a: Map, stored: dict[str, Any], kwargs: 
         PolicySet.from_dict(stored, map_a, **kwargs)
 
 
-def test_stale_solver_versions_and_rooms_are_all_listed(map_a: Map,
-                                                        stored: dict[str, Any]) -> None:
+def test_missing_rooms_are_all_listed(map_a: Map, stored: dict[str, Any]) -> None:
     d = copy.deepcopy(stored)
-    d["solver_versions"]["room"] = "vbpomdp-perseus-0"
     del d["rooms"]["kitchen"]
+    d["rooms"]["attic"] = d["rooms"]["study"]
     with pytest.raises(StalePolicyError) as err:
         PolicySet.from_dict(d, map_a)
     msg = str(err.value)
-    assert "room solver version differs (file 'vbpomdp-perseus-0'" in msg
     assert "no policy for room(s) ['kitchen']" in msg
+    assert "policies for room(s) ['attic'] that map 'mapA' lacks" in msg
     assert "re-solve it (cnr solve)" in msg
-    d = copy.deepcopy(stored)
-    d["solver_versions"]["upper"] = "pbvi-0"
-    with pytest.raises(StalePolicyError, match="upper solver version differs"):
-        PolicySet.from_dict(d, map_a)
 
 
 def test_a_room_policy_edited_inside_the_set_is_refused(map_a: Map,

@@ -10,7 +10,7 @@ import pytest
 from cnr.experiment.agents import GreedyRoom
 from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds
 from cnr.experiment.pull_ceiling import PAIRS, VARIANTS, Variant, run_pull_ceiling
-from policies.codebook import StatementSource, make_statement
+from policies.belief.codebook import StatementSource, make_statement
 
 
 def _truth_question(world, ep):

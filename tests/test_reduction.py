@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.gaussian_mixture import GaussianMixture, integral_squared_difference, moments
-from policies.reduction import merge_moments, reduce_greedy_runnalls, reduce_mixture
-from policies.reduction_bench import bench_reduction, random_mixture_2d
-from policies.runnalls_jit import greedy_runnalls_jit
+from cnr.bench.reduction import bench_reduction, random_mixture_2d
+from policies.mixtures.gaussian import GaussianMixture, integral_squared_difference, moments
+from policies.mixtures.reduction import merge_moments, reduce_greedy_runnalls, reduce_mixture
+from policies.mixtures.runnalls_jit import greedy_runnalls_jit
 
 
 def _random_mixture(rng: np.random.Generator, k: int, d: int) -> GaussianMixture:

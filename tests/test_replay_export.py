@@ -9,12 +9,12 @@ import numpy as np
 from typer.testing import CliRunner
 
 from cnr.cli import app
-from policies.codebook import Codebook, StatementSource, make_statement
-from policies.fusion import StepInput, fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import moments
-from policies.map_model import Map
-from policies.room_probability import exact_mass
+from maps.model import Map
+from policies.belief.codebook import Codebook, StatementSource, make_statement
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import moments
 from server.export import export_session
 from server.store import EventStore
 

@@ -1,13 +1,14 @@
-"""The robber's random walk with walls and doors (policies.room_dynamics) against Monte Carlo."""
+"""The robber's random walk with walls and doors (policies.belief.room_dynamics) against Monte
+Carlo."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from policies.gaussian_mixture import GaussianMixture, gaussian, moments, sample
-from policies.map_model import Map
-from policies.room_dynamics import _reflect_2d, predict_in_rooms, room_of_points
+from maps.model import Map
+from policies.belief.room_dynamics import _reflect_2d, predict_in_rooms, room_of_points
+from policies.mixtures.gaussian import GaussianMixture, gaussian, moments, sample
 
 N_MC = 400_000
 
@@ -90,7 +91,7 @@ def test_belief_stays_inside_the_map_over_many_steps(map_a: Map) -> None:
     for _ in range(200):
         gm = predict_in_rooms(gm, map_a, 0.1).normalized()
         if gm.size > 40:
-            from policies.reduction import reduce_mixture
+            from policies.mixtures.reduction import reduce_mixture
 
             gm = reduce_mixture(gm, 20)
     masses = _room_masses(map_a, gm, np.random.default_rng(3))

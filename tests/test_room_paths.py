@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.map_model import Door, Map
-from policies.room_paths import DOOR_OFFSET_M, room_path, waypoints
+from maps.model import Door, Map
+from policies.planning.room_paths import DOOR_OFFSET_M, room_path, waypoints
 
 Point = tuple[float, float]
 
@@ -173,7 +173,7 @@ def test_waypoints_stay_in_rooms_or_cross_doors(
 def test_trim_passed_drops_the_approach_point_behind_the_cop(map_a: Map) -> None:
     # Re-planned from between a door's approach point and the door, the route must not send
     # the cop back to the approach point (it would shuttle there and back forever).
-    from policies.room_paths import trim_passed
+    from policies.planning.room_paths import trim_passed
 
     door = map_a.doors_between("study", "hallway")[0]
     mid = door.midpoint_xy

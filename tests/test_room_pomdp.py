@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from policies.codebook import Codebook, make_statement
-from policies.fusion_params import FusionParams
-from policies.map_model import Map
-from policies.observation_models import Relation
-from policies.room_pomdp import Move, Question, RoomPOMDP, RoomPOMDPParams
+from maps.model import Map
+from policies.belief.codebook import Codebook, make_statement
+from policies.belief.observation_models import Relation
+from policies.belief.params import FusionParams
+from policies.planning.room_pomdp import Move, Question, RoomPOMDP, RoomPOMDPParams
 
 
 def test_kitchen_actions_are_moves_times_reachable_questions(map_a: Map) -> None:

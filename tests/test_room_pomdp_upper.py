@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from policies.discrete_pomdp import belief_update
-from policies.map_model import Map
-from policies.pbvi import AlphaPolicy, lookahead_q, solve_pbvi
-from policies.room_pomdp_upper import (
+from maps.model import Map
+from policies.planning.discrete_pomdp import belief_update
+from policies.planning.pbvi import AlphaPolicy, lookahead_q, solve_pbvi
+from policies.planning.room_graph_pomdp import (
     UpperParams,
     action_index,
     build_upper_pomdp,

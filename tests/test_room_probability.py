@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from policies.gaussian_mixture import from_weights, sample
-from policies.map_model import Map
-from policies.room_probability import exact_mass, hard_assignment, polygon_mass
+from maps.model import Map
+from policies.belief.room_probability import exact_mass, hard_assignment, polygon_mass
+from policies.mixtures.gaussian import from_weights, sample
 
 
 def test_polygon_mass_matches_monte_carlo_for_correlated_gaussians() -> None:
@@ -17,7 +17,7 @@ def test_polygon_mass_matches_monte_carlo_for_correlated_gaussians() -> None:
         a = rng.normal(size=(2, 2))
         cov = a @ a.T * 0.3 + 0.02 * np.eye(2)
         pts = rng.multivariate_normal(mean, cov, size=400_000)
-        from policies.geometry import points_in_convex
+        from maps.geometry import points_in_convex
 
         mc = points_in_convex(tri, pts).mean()
         exact = polygon_mass(mean[None], cov[None], tri)[0]

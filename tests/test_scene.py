@@ -31,8 +31,8 @@ from starlette.testclient import WebSocketDenialResponse
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import InvalidStatus
 
-from policies.gaussian_mixture import from_weights
-from policies.map_model import Map
+from maps.model import Map
+from policies.mixtures.gaussian import from_weights
 from server.heatmap import BeliefThrottle, belief_heatmap, colorize, grid_centres, heatmap_png
 from server.scene import SceneServer
 from server.scene_proxy import TOKEN_COOKIE, ViserProxy, mount_viser_proxy

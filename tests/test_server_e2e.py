@@ -15,7 +15,7 @@ import zenoh
 from fastapi.testclient import TestClient
 from test_server_support import EX_H, OP_H, free_port, settings, wait_for
 
-from policies.map_model import Map, Pose2D
+from maps.model import Map, Pose2D
 from robot_agent.nodes import CopNode, RobberNode
 from robot_agent.zenoh_config import ZenohSettings
 from server.app import create_app

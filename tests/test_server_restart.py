@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 from test_server_support import EX, EX_H, OP, OP_H, free_port, wait_for
 
-from policies.codebook import Codebook
-from policies.fusion import fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import moments
-from policies.map_model import Map
+from maps.model import Map
+from policies.belief.codebook import Codebook
+from policies.belief.filter_step import fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.mixtures.gaussian import moments
 from server.session_replay import replay_inputs_from_export
 
 pytestmark = pytest.mark.slow

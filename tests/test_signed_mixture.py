@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
-from policies.gaussian_mixture import GaussianMixture, sample
-from policies.signed_mixture import SignedMixture, log_overlaps, stacked_inner_products
+from policies.mixtures.gaussian import GaussianMixture, sample
+from policies.mixtures.signed import SignedMixture, log_overlaps, stacked_inner_products
 
 
 def _random_covs(rng: np.random.Generator, k: int, d: int, scale: float = 0.5) -> np.ndarray:

@@ -17,7 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.codebook import (
+from maps.model import Camera, Map
+from policies.belief.codebook import (
     SIDE_RELATIONS,
     Codebook,
     ReferenceKind,
@@ -25,9 +26,8 @@ from policies.codebook import (
     StatementSource,
     make_statement,
 )
-from policies.fusion_params import FusionParams
-from policies.map_model import Camera, Map
-from policies.observation_models import Relation
+from policies.belief.observation_models import Relation
+from policies.belief.params import FusionParams
 from robot_agent.sim_human import Answer, HumanOutput, HumanParams, Push, SimulatedHuman
 from robot_agent.statement_truth import statement_holds
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from policies.map_model import Map, Pose2D
+from maps.model import Map, Pose2D
 from robot_agent import sim_world as sw
 
 Seg = tuple[tuple[float, float], tuple[float, float]]

@@ -13,14 +13,15 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from cnr.solve_cli import load_policy_set, register
+from cnr.solve_cli import register
 from maps import bundled_map_path
-from policies.map_generate import make_doubled_map
-from policies.map_loader import dump_map_yaml, parse_map, to_yaml_dict
-from policies.map_model import Map
-from policies.policy_store import StalePolicyError
-from policies.room_pomdp import RoomPOMDPParams
-from policies.solve_all import solve_policies
+from maps.generate import make_doubled_map
+from maps.loader import dump_map_yaml, parse_map, to_yaml_dict
+from maps.model import Map
+from policies.planning.policy_store import StalePolicyError
+from policies.planning.room_pomdp import RoomPOMDPParams
+from policies.planning.solve_map import solve_policies
+from server.policy_file import load_policy_set
 
 TINY = ["--beliefs", "8", "--iterations", "2", "--upper-beliefs", "20",
         "--upper-iterations", "30", "--seed", "4"]
@@ -144,12 +145,12 @@ def test_doubled_map_has_twice_the_rooms_and_is_valid(map_a: Map) -> None:
     for o in d.objects:
         assert d.room_at(*o.centroid_xy) == o.room
     # The halves are joined: a study-2 policy is reachable from the study.
-    from policies.room_paths import room_path
+    from policies.planning.room_paths import room_path
 
     route = room_path(d, "study", "study 2")
     assert "kitchen" in route and "kitchen 2" in route
     # Its rooms solve like any map's (room POMDPs build for the mirrored objects).
-    from policies.room_pomdp import RoomPOMDP
+    from policies.planning.room_pomdp import RoomPOMDP
 
     assert len(RoomPOMDP.build(d, "library 2", RoomPOMDPParams()).questions) == len(
         RoomPOMDP.build(map_a, "library", RoomPOMDPParams()).questions)
@@ -158,7 +159,7 @@ def test_doubled_map_has_twice_the_rooms_and_is_valid(map_a: Map) -> None:
 def test_solve_progress_never_goes_back(map_a: Map) -> None:
     """A pool worker's queued iteration can arrive after its room was reported finished;
     solve_policies drops such stale reports, so a progress bar never runs backwards."""
-    from policies.solve_all import _monotone
+    from policies.planning.solve_map import _monotone
 
     seen: list[tuple[str, int, int]] = []
     report = _monotone(lambda t, d, n: seen.append((t, d, n)))

@@ -7,11 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies.codebook import Codebook, CodebookError, ReferenceKind, Statement, make_statement
-from policies.fusion_params import FusionParams
-from policies.geometry import polygon_area
-from policies.map_model import Map, MapObject, Pose2D
-from policies.observation_models import SIDE_RELATIONS, Relation
+from maps.geometry import polygon_area
+from maps.model import Map, MapObject, Pose2D
+from policies.belief.codebook import (
+    Codebook,
+    CodebookError,
+    ReferenceKind,
+    Statement,
+    make_statement,
+)
+from policies.belief.observation_models import SIDE_RELATIONS, Relation
+from policies.belief.params import FusionParams
 from robot_agent.statement_truth import (
     flip_distance_m,
     statement_holds,

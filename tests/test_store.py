@@ -18,6 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cnr.bench.store import bench_store
 from server.event_payloads import EventKind
 from server.store import (
     EventStore,
@@ -28,7 +29,6 @@ from server.store import (
     StoreError,
     UnknownSession,
 )
-from server.store_bench import bench_store
 
 REPO = Path(__file__).resolve().parents[1]
 STATEMENT = {

@@ -1,4 +1,4 @@
-"""Tests of policies.vb_fusion against Monte Carlo, fine grids and closed forms.
+"""Tests of policies.belief.vb_mixture against Monte Carlo, fine grids and closed forms.
 
 Ground truth for ``z = int P(c|x) N(x; mu, S) dx`` and the posterior moments:
 
@@ -28,9 +28,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import logsumexp
 
-from policies import vb_fusion as vf
-from policies.gaussian_mixture import GaussianMixture, gaussian_logpdf, moments
-from policies.softmax import Softmax, from_halfplanes, polygon_halfplanes
+from policies.belief import vb_mixture as vf
+from policies.belief.softmax import Softmax, from_halfplanes, halfplanes
+from policies.mixtures.gaussian import GaussianMixture, gaussian_logpdf, moments
 
 N_MC = 400_000
 Z_SE = 5.0  # standard errors allowed against Monte Carlo
@@ -47,7 +47,7 @@ PRIORS = {
 
 
 def room_model(steepness: float) -> Softmax:
-    normals, offsets = polygon_halfplanes(ROOM)
+    normals, offsets = halfplanes(ROOM)
     return from_halfplanes(normals, offsets, steepness, FACES)
 
 

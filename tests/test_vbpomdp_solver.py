@@ -8,14 +8,14 @@ import itertools
 import numpy as np
 import pytest
 
-from policies.gaussian_mixture import GaussianMixture, predict, sample
-from policies.map_model import Map
-from policies.room_policy import RoomPolicy, StalePolicyError
-from policies.room_pomdp import Move, RoomPOMDP, RoomPOMDPParams, params_record
-from policies.signed_mixture import SignedMixture
-from policies.vbpomdp_solver import (
+from maps.model import Map
+from policies.mixtures.gaussian import GaussianMixture, predict, sample
+from policies.mixtures.signed import SignedMixture
+from policies.planning.room_policy import RoomPolicy, StalePolicyError
+from policies.planning.room_pomdp import Move, RoomPOMDP, RoomPOMDPParams, params_record
+from policies.planning.room_solver import (
     OBSERVATIONS,
-    SOLVER_VERSION,
+    SOLVER,
     SolveProgress,
     _BeliefSet,
     _Pieces,
@@ -145,7 +145,7 @@ def test_policy_round_trip_and_stale_refusal(
     policy, _ = solved
     d = policy.to_dict()
     record = params_record(dining.params, dining.fusion)
-    loaded = RoomPolicy.from_dict(d, map_a.digest, record, SOLVER_VERSION)
+    loaded = RoomPolicy.from_dict(d, map_a.digest, record)
     belief = _belief((-4.5, -1.5), (-4.0, -1.0), 0.3)
     np.testing.assert_allclose(loaded.alpha_values(belief), policy.alpha_values(belief),
                                rtol=1e-12)  # floats survive tolist() exactly
@@ -154,14 +154,12 @@ def test_policy_round_trip_and_stale_refusal(
     other = params_record(dataclasses.replace(dining.params, step_m=0.4), dining.fusion)
     with pytest.raises(StalePolicyError, match=r"room\.step_m differs \(policy 0\.5, now 0\.4\)"):
         RoomPolicy.from_dict(d, map_a.digest, other)
-    with pytest.raises(StalePolicyError, match="solver version differs"):
-        RoomPolicy.from_dict(d, map_a.digest, record, "vbpomdp-perseus-0")
 
 
 def test_bad_solver_arguments_are_refused(dining: RoomPOMDP) -> None:
     with pytest.raises(ValueError, match="n_beliefs"):
         solve_room(dining, n_beliefs=0, max_iterations=3, tol=0.1, rng=np.random.default_rng(0))
     with pytest.raises(ValueError, match="at least one alpha"):
-        RoomPolicy("m", "d", "r", {}, SOLVER_VERSION, ())
+        RoomPolicy("m", "d", "r", {}, SOLVER, ())
     zero = SignedMixture.zero(4)
     assert zero.inner(_belief((0.0, 0.0), (0.0, 0.0), 1.0)) == 0.0

@@ -35,7 +35,7 @@ import uvicorn  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from maps import bundled_map_path  # noqa: E402
-from policies.map_loader import load_map  # noqa: E402
+from maps.loader import load_map  # noqa: E402
 from robot_agent import wire  # noqa: E402
 from robot_agent.nodes import CameraNode, CopNode, RobberNode  # noqa: E402
 from robot_agent.zenoh_config import ZenohSettings  # noqa: E402

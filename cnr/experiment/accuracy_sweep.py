@@ -22,7 +22,7 @@ from scipy.stats import binomtest
 from cnr.experiment.agents import HIERARCHY
 from cnr.experiment.episode import EpisodeParams
 from cnr.experiment.pull_ceiling import Variant, run_pull_ceiling
-from policies.map_model import Map
+from maps.model import Map
 
 DEFAULT_ACCURACIES: tuple[float, ...] = (0.75, 0.85, 0.9, 0.95, 1.0)
 PAIR = "pull_only - push_only"

@@ -12,11 +12,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from policies.codebook import Statement
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_model import Map, Pose2D
-from policies.room_paths import room_path, trim_passed, waypoints
-from policies.room_probability import exact_mass
+from maps.model import Map, Pose2D
+from policies.belief.codebook import Statement
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import GaussianMixture
+from policies.planning.room_paths import room_path, trim_passed, waypoints
 from robot_agent.sim_world import clearance_m
 
 Point = tuple[float, float]
@@ -134,7 +134,7 @@ class GreedyRoom:
         path = self._follow.path(self.world, (cop_pose.x_m, cop_pose.y_m))
         questions: tuple[Statement, ...] = ()
         if self.ask_rooms:
-            from policies.codebook import StatementSource, make_statement
+            from policies.belief.codebook import StatementSource, make_statement
 
             questions = tuple(
                 make_statement(self.world, True, "inside", r, StatementSource.PULL)
@@ -174,7 +174,8 @@ class FixedSweep:
 
 
 class HierarchyAgent:
-    """The hierarchical POMDP policy (``policies.hierarchy``); ``ask=False`` is the NeverAsk
+    """The hierarchical POMDP policy (``policies.planning.hierarchy``); ``ask=False`` is the
+    NeverAsk
     baseline: the same moves, no questions.
 
     ``n_questions=None`` (default) returns every distinct question, best first: the episode
@@ -215,7 +216,7 @@ class PolicyFileLoader:
     def __call__(self, world: Map) -> Any:
         from pathlib import Path
 
-        from cnr.solve_cli import load_policy_set
+        from server.policy_file import load_policy_set
 
         return load_policy_set(Path(self.path), world).hierarchy(world)
 

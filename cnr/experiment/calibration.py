@@ -43,12 +43,12 @@ from cnr.experiment.agents import HIERARCHY, make_agent
 from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds
 from cnr.replay import step_inputs
 from cnr.replay_log import ReplayLog
-from policies.codebook import Codebook, Statement, StatementSource
-from policies.fusion import StepInput, fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture
-from policies.map_model import Map
-from policies.room_probability import exact_mass
+from maps.model import Map
+from policies.belief.codebook import Codebook, Statement, StatementSource
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief
+from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
+from policies.mixtures.gaussian import GaussianMixture
 from robot_agent.statement_truth import flip_distance_m, statement_holds
 
 #: Below this a room's probability counts as this (a log of zero would be -inf).

@@ -27,8 +27,8 @@ from cnr.experiment.agents import AGENTS, BASELINES, HIERARCHY, PolicyFileLoader
 from cnr.experiment.episode import CONDITIONS, EpisodeParams
 from cnr.experiment.overrides import apply_overrides
 from cnr.tables import results_table
-from policies.map_model import Map
-from policies.room_paths import waypoints
+from maps.model import Map
+from policies.planning.room_paths import waypoints
 from robot_agent.sim_human import HumanParams, watched_cameras
 
 #: Default number of robber start rooms on a map the paper did not run (it used three on A).
@@ -89,8 +89,8 @@ def _fail(console: Console, message: str) -> None:
 
 def _solve(world: Map, path: Path, workers: int, console: Console) -> None:
     """Solve the map's policies into ``path`` with the solver's per-room progress."""
-    from cnr.solve_cli import write_policy_set
-    from policies.solve_all import UPPER_TASK, solve_policies
+    from policies.planning.solve_map import UPPER_TASK, solve_policies
+    from server.policy_file import write_policy_set
 
     console.print(f"no policy file at {path}: solving the policies of {world.name!r}")
     with Progress(TextColumn("{task.description:>16}"), BarColumn(), MofNCompleteColumn(),
@@ -140,9 +140,9 @@ def experiment(
 ) -> None:
     """Run the paper's four input conditions and the baselines on simulated worlds."""
     from cnr.experiment.runner import run_experiment
-    from cnr.solve_cli import default_policy_path
     from maps import resolve_map_path
-    from policies.map_loader import MapError, load_map
+    from maps.loader import MapError, load_map
+    from server.policy_file import default_policy_path
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:

@@ -18,12 +18,12 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from cnr.experiment.agents import Agent
-from policies.codebook import Codebook, Statement, StatementSource, make_statement
-from policies.fusion import StepInput, fusion_step, initial_belief
-from policies.fusion_params import FusionParams
-from policies.gaussian_mixture import GaussianMixture, moments
-from policies.map_model import Map
-from policies.observation_models import Relation
+from maps.model import Map
+from policies.belief.codebook import Codebook, Statement, StatementSource, make_statement
+from policies.belief.filter_step import StepInput, fusion_step, initial_belief
+from policies.belief.observation_models import Relation
+from policies.belief.params import FusionParams
+from policies.mixtures.gaussian import GaussianMixture, moments
 from policies.param_checks import check_numbers
 from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
 from robot_agent.sim_world import (

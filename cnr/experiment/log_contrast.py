@@ -30,7 +30,7 @@ from scipy import stats
 
 from cnr.experiment.episode import CONDITION_PAIRS, EpisodeResult
 from cnr.replay_log import ReplayLog
-from policies.map_model import Map
+from maps.model import Map
 
 #: Monte Carlo draws of the logs' design from the simulated runs: the shares above then have
 #: a standard error of at most 0.5 / sqrt(DRAWS) = 0.0035.
@@ -135,8 +135,7 @@ def bundled_contrast(world: Map, sim: Sequence[EpisodeResult]) -> dict[str, Any]
     """:func:`contrast` against the real runs bundled for ``world`` (None: the testbed did not
     log this map). Logs that do not fit the map are reported under ``error``, not raised: the
     experiment's own results stand without them."""
-    from cnr.bench_fusion import bundled_logs
-    from cnr.replay_log import load_log
+    from cnr.replay_log import bundled_logs, load_log
 
     paths = bundled_logs(world.name)
     if not paths:

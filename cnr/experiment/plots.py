@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cnr.experiment.episode import CONDITIONS, EpisodeResult
-from policies.map_model import Map
+from maps.model import Map
 
 _DPI = 100
 

@@ -37,7 +37,7 @@ from cnr.experiment.runner import (
     paired_difference,
     run_experiment,
 )
-from policies.map_model import Map
+from maps.model import Map
 
 
 @dataclass(frozen=True, slots=True)

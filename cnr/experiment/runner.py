@@ -29,7 +29,7 @@ from cnr.experiment.episode import (
     run_episode,
 )
 from cnr.experiment.log_contrast import bundled_contrast
-from policies.map_model import Map
+from maps.model import Map
 
 Progress = Callable[[int, int], None]
 #: Bootstrap resamples for the 95% intervals, and the fixed seed that makes them reproducible.

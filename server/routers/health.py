@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
 
-from policies.map_model import Map
+from maps.model import Map
 from robot_agent.wire import camera_id_for
 from server.auth import User
 from server.routers.deps import Manager

@@ -9,8 +9,8 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from policies.codebook import COP
-from policies.observation_models import Relation
+from policies.belief.codebook import COP
+from policies.belief.observation_models import Relation
 from server.auth import User
 from server.routers.deps import Session
 from server.schemas import (
