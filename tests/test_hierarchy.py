@@ -193,6 +193,40 @@ def test_object_questions_count_for_their_rooms_probability(map_a: Map) -> None:
         merge_questions(rooms, objs, 3, 1.5)
 
 
+def test_decide_weighs_object_questions_by_the_search_rooms_belief(
+    map_a: Map, hier: HierarchicalPolicy
+) -> None:
+    # 60 % of the robber in the library (east of its centroid, where the cop stands), 40 % in
+    # the kitchen: the cop searches the library, and it holds the robber with p = 0.6 only.
+    lib, kit = map_a.room("library").centroid_xy, map_a.room("kitchen").centroid_xy
+    belief = GaussianMixture(np.log([0.6, 0.4]), np.array([[lib[0] + 1.0, lib[1]], kit]),
+                             np.array([0.05 * np.eye(2)] * 2))
+    d = hier.decide(belief, (*lib, 0.0), 100)  # n large: every question, so lists are whole
+    assert d.search_room == "library" and d.cop_room == "library"
+    p = dict(d.room_belief)["library"]
+    # The blobs' means lie >= 3.3 sigma inside their rooms' walls: the mass outside is < 1e-3.
+    assert p == pytest.approx(0.6, abs=1e-3)
+    rooms = [q for q in d.questions if q.kind == "room"]
+    objs = [q for q in d.questions if q.kind == "object"]
+    assert objs, "the cop is in the search room: there must be object questions"
+    raw = np.array([q.raw_value for q in objs])
+    best, spread = raw.max(), raw.max() - raw.min()
+    for q in objs:
+        # The normalised advantage in [-1, 0], lowered by the chance 1 - p that the robber is
+        # not in the library (merge_questions' docstring); 1e-9: float rounding only.
+        u = (q.raw_value - best) / spread if spread > 0 else 0.0
+        assert q.value == pytest.approx(u - (1.0 - p), abs=1e-9), q.text
+    # By hand: the best object question is worth 0 - (1 - 0.6) = -0.4 ...
+    assert max(q.value for q in objs) == pytest.approx(-0.4, abs=1e-3)  # p's tolerance above
+    # ... so it comes after every room question better than -0.4 (here: library and kitchen,
+    # the two rooms holding the robber), not second as it would at p = 1.
+    first_obj = next(i for i, q in enumerate(d.questions) if q.kind == "object")
+    better_rooms = [q.text for q in rooms if q.value >= -(1.0 - p)]  # ties: rooms first
+    assert [q.text for q in d.questions[:first_obj]] == better_rooms
+    assert {"Is the robber inside the library?", "Is the robber inside the kitchen?"} <= set(
+        better_rooms)
+
+
 def test_bad_inputs_give_clear_errors(map_a: Map, hier: HierarchicalPolicy,
                                       policy_set: PolicySet) -> None:
     b2 = blob((0.0, 0.0))

@@ -21,8 +21,8 @@ from maps.import_cnr2 import MIN_DOOR_WIDTH_M, Wall, derive_doors
 from maps.loader import MapError, dump_map_yaml, load_map, parse_map, to_yaml_dict
 from maps.model import Map, MapObject, Room, content_digest
 
-ORIGINALS = Path("/work/shared/reference/cnr2/maps")
-needs_originals = pytest.mark.skipif(not ORIGINALS.is_dir(), reason="reference maps absent")
+# The original testbed's map files, unchanged (tests/data/cnr2_maps/README.md).
+ORIGINALS = Path(__file__).parent / "data" / "cnr2_maps"
 
 
 @pytest.fixture(scope="module")
@@ -400,7 +400,6 @@ def test_duplicate_yaml_keys_and_syntax_errors(tmp_path: Path) -> None:
 # --- the original testbed format ---------------------------------------------------------
 
 
-@needs_originals
 @pytest.mark.parametrize("name", BUNDLED)
 def test_originals_load_to_the_bundled_maps(name: str) -> None:
     original = load_map(ORIGINALS / f"{name}.yaml")
@@ -409,7 +408,6 @@ def test_originals_load_to_the_bundled_maps(name: str) -> None:
     assert dataclasses.replace(original, name=name) == bundled
 
 
-@needs_originals
 def test_original_quirks() -> None:
     raw = yaml.safe_load((ORIGINALS / "mapA.yaml").read_text())
     assert raw["filing cabinet"]["centroid_y"] == "-.745"  # YAML 1.1: a string
@@ -419,7 +417,6 @@ def test_original_quirks() -> None:
     assert {c.room for c in m.cameras} >= {"study", "hallway", "kitchen"}
 
 
-@needs_originals
 def test_original_format_problems_name_its_own_fields() -> None:
     raw = yaml.safe_load((ORIGINALS / "mapA.yaml").read_text())
     raw["filing cabinet"]["centroid_y"] = "-.7x5"
@@ -466,7 +463,6 @@ def test_maps_check_command(tmp_path: Path) -> None:
     assert f"{good}: ok" in res.output
 
 
-@needs_originals
 def test_import_cnr2_reproduces_the_bundled_file(tmp_path: Path) -> None:
     out = tmp_path / "mapA.yaml"
     res = CliRunner().invoke(

@@ -6,7 +6,6 @@ a free loopback port; a second Zenoh session publishes as a robot would.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -199,7 +198,20 @@ def test_malformed_zenoh_messages_are_counted_not_fatal(env: tuple[TestClient, i
             return h if sum(w["rejected"].values()) >= n_bad and w["accepted"] >= 1 else None
 
         h = wait_for(counted, what="rejections counted")
-    rejected = h["wire"]["rejected"]
-    assert {"bad_json", "schema", "bad_version", "bad_frame", "unknown_topic"} <= set(rejected)
-    assert h["status"] == "ok"
-    assert json.dumps(h)  # the health answer stays valid JSON
+    assert h["status"] == "ok" and h["database"] == "ok" and h["zenoh"] == "ok"
+    # The exact keys of HealthOut: none dropped, none added unnoticed.
+    assert set(h) == {"status", "database", "zenoh", "robots", "viser_port", "viser", "wire"}
+    assert h["viser_port"] is None  # raw loopback ports are never advertised
+    # The one good odometry made cop1 known; no liveliness token was declared, so not alive.
+    assert h["robots"] == [{"id": "cop1", "role": "cop", "alive": False}]
+    # Every message above counted exactly once, under the reason its flaw names: nothing
+    # else is sent to this server, so the counts are exact (a message seen by two of the
+    # bridge's subscribers must not count twice).
+    assert h["wire"] == {"accepted": 1, "rejected": {
+        "bad_json": 3,  # not JSON; a list, not an object; NaN
+        "schema": 1,  # version 1 but no fields
+        "bad_version": 2,  # version 2; the frame header "{}" has no version
+        "bad_frame": 1,  # 3 bytes, shorter than the length prefix
+        "unknown_topic": 1,  # .../nonsense
+    }}
+    assert all(type(n) is int for n in [h["wire"]["accepted"], *h["wire"]["rejected"].values()])

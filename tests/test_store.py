@@ -144,6 +144,34 @@ def test_append_only_triggers_refuse_update_and_delete(tmp_path: Path) -> None:
                                                       EventKind.STATEMENT]
 
 
+SYNCHRONOUS_FULL = 2  # PRAGMA synchronous: 0 OFF, 1 NORMAL, 2 FULL, 3 EXTRA
+
+
+def test_every_store_connection_fsyncs_each_commit(tmp_path: Path) -> None:
+    """``synchronous=FULL`` on each connection the store holds: in WAL mode only FULL fsyncs
+    the log at every commit, so an acknowledged input also survives a power cut or an OS
+    crash (the SIGKILL test below cannot tell FULL from NORMAL or OFF: the OS page cache
+    survives a killed process). The pragma is per connection and not stored in the file, so
+    it is read on the store's own connections, on a new file and on reopening it.
+
+    SQLite's compiled-in default is FULL too, so this catches a weaker setting (OFF, NORMAL),
+    not a deleted pragma line."""
+    path = tmp_path / "events.sqlite"
+    for opening in ("new file", "reopened"):
+        with EventStore(path) as store:
+            sid = store.create_session("mapA", "d", "both", stamp_s=0.0).id
+            store.append(sid, EventKind.STATEMENT, "human", STATEMENT, stamp_s=1.0)
+            conns = [v for v in vars(store).values() if isinstance(v, sqlite3.Connection)]
+            assert conns, "EventStore holds no sqlite3.Connection attribute: update this test"
+            for conn in conns:
+                got = conn.execute("PRAGMA synchronous").fetchone()[0]
+                assert got == SYNCHRONOUS_FULL, f"{opening}: PRAGMA synchronous = {got}"
+            # ... and the connection its transactions actually run on.
+            with store._tx(write=False) as conn:
+                assert conn.execute("PRAGMA synchronous").fetchone()[0] == SYNCHRONOUS_FULL
+                assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
 @pytest.mark.timeout(120)
 def test_sigkill_loses_no_acknowledged_append(tmp_path: Path) -> None:
     """A child appends human inputs and prints each seq once ``append`` returned (= the
