@@ -54,7 +54,7 @@ def belief_heatmap(
 ) -> tuple[FloatArray, Bounds]:
     """The normalised mixture's position density on a grid of cell centres.
 
-    ``p(x_i, y_j) = sum_k w_k N([x_i, y_j]; mu_k, Sigma_k) / sum_k w_k`` (ALGORITHMS.md,
+    ``p(x_i, y_j) = sum_k w_k N([x_i, y_j]; mu_k, Sigma_k) / sum_k w_k`` (docs/equations.md,
     "Gaussian mixtures"), evaluated with :func:`policies.mixtures.gaussian.density`. A mixture
     over more than (x, y) is first marginalised onto its first two dimensions.
     Returns ``density (ny, nx)`` [1/m^2] and the bounds the cells cover (see

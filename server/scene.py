@@ -1,6 +1,6 @@
 """The operator's 3-D scene in viser: the map, the belief heatmap, the cop and (optionally) truth.
 
-viser runs its own thread and event loop (ECOSYSTEM_NOTES.md, "viser"); every method here may
+viser runs its own thread and event loop (docs/libraries.md, "viser"); every method here may
 be called from any thread. viser has no authentication: bind it to loopback (the default here)
 and serve it to browsers through :mod:`server.scene_proxy`, which checks the session token.
 

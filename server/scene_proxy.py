@@ -1,9 +1,9 @@
 """An authenticating reverse proxy (ASGI) in front of a loopback viser server.
 
 viser has no authentication and serves its page and its WebSocket on one port
-(ECOSYSTEM_NOTES.md). The service keeps viser on 127.0.0.1 and mounts :class:`ViserProxy` at
-``/viser``: every HTTP GET and every WebSocket is forwarded only after ``check_token`` accepts
-the token, taken from ``?token=`` or else from the ``cnr_token`` cookie.
+(docs/libraries.md, "viser"). The service keeps viser on 127.0.0.1 and mounts
+:class:`ViserProxy` at ``/viser``: every HTTP GET and every WebSocket is forwarded only after
+``check_token`` accepts the token, taken from ``?token=`` or else from the ``cnr_token`` cookie.
 
 Why a cookie: the viser page derives its WebSocket address from the page address with the
 query dropped (``/viser/?token=T`` connects to ``ws://host/viser``), so the token cannot ride

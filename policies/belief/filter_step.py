@@ -3,7 +3,7 @@
 The belief is a Gaussian mixture over the robber's position [x_m, y_m] in the map frame; the
 cop's position is known (odometry) and enters the models as a parameter, which is the same as
 padding the softmax weights with zeros for the cop's components of the 4-D state
-(ALGORITHMS.md, "Softmax semantic likelihoods").
+(docs/equations.md, "Notation and frames").
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def initial_belief(world: Map, n_mixands: int) -> GaussianMixture:
 
 
 def predict_robber(belief: GaussianMixture, world: Map, params: FusionParams) -> GaussianMixture:
-    """Random walk ``x' = x + w``, ``w ~ N(0, q I)`` (ALGORITHMS.md, "Target dynamics"), held
+    """Random walk ``x' = x + w``, ``w ~ N(0, q I)`` (docs/equations.md, "Target dynamics"), held
     by the walls and passed through the doors (policies.belief.room_dynamics)."""
     return predict_in_rooms(
         belief, world, params.robber_process_var_m2, interior_walls=params.interior_walls

@@ -13,8 +13,10 @@ each mixand's posterior is its prior with a dent,
 
     w N(x; mu, S) (1 - q P(C|x)) = w [N(x; mu, S) - q z_C N_C(x)],
 
-where ``z_C = E[P(C|x)]`` and ``N_C`` (the moment-matched ``p(x|C)``) come from the VB fusion
-with corrected weights (policies.belief.vb_mixture). Its exact first two moments are
+where ``z_C = E[P(C|x)]`` and ``N_C`` (the moment-matched ``p(x|C)``) come, for 2-D beliefs,
+from a 12 x 12 Gauss-Hermite rule on each prior mixand (``_dent_moments_2d``), and otherwise
+from the VB fusion with corrected weights (policies.belief.vb_mixture). Its exact first two
+moments are
 
     W = w (1 - d),  m = (mu - d mu_C) / (1 - d),
     P = (S + mu mu^T - d (S_C + mu_C mu_C^T)) / (1 - d) - m m^T,    d = q z_C,

@@ -1,6 +1,6 @@
 """The robber's random walk inside a building: walls hold it, doors let it through.
 
-A free random walk ``x' = x + w, w ~ N(0, q I)`` (ALGORITHMS.md, "Target dynamics") spreads
+A free random walk ``x' = x + w, w ~ N(0, q I)`` (docs/equations.md, "Target dynamics") spreads
 each mixand through walls. Here, after the free prediction, each mixand (assigned to the room
 that holds its mean) is split by where its predicted mass lies:
 

@@ -5,8 +5,9 @@ for human-robot collaboration", IEEE Trans. Robotics 29(1): the variational Baye
 for a softmax likelihood and a Gaussian prior; G. Bouchard (2007), "Efficient bounds for the
 softmax function", and T. Jaakkola, M. Jordan (2000) for the two bounds it combines;
 R. Varadhan, C. Roland (2008), Scand. J. Statistics 35(2), for the SQUAREM acceleration.
-Equations as in ALGORITHMS.md, "Variational Bayes fusion of softmax x Gaussian"; the defect
-listed there (a KL term missing ``-n/2``) is not repeated here.
+Equations as in docs/equations.md, "Variational Bayes fusion of softmax x Gaussian"; the defect
+listed in its "Known defects of the original implementation" (a KL term missing ``-n/2``) is
+not repeated here.
 
 Public API (also re-exported by policies.belief.vb_mixture):
 

@@ -2,7 +2,7 @@
 
 Sources: N. Ahmed, E. Sample, M. Campbell (2013), "Bayesian multicategorical soft data fusion
 for human-robot collaboration", IEEE Trans. Robotics 29(1): the importance-sampling correction
-of the variational Bayes update (VBIS). Equations as in ALGORITHMS.md, "Variational Bayes
+of the variational Bayes update (VBIS). Equations as in docs/equations.md, "Variational Bayes
 fusion of softmax x Gaussian"; the defect listed there (uncorrected lower-bound weights) is not
 repeated here. Tensor Gauss-Hermite rules use the probabilists' nodes of
 ``numpy.polynomial.hermite_e``.

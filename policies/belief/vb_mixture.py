@@ -1,8 +1,8 @@
 """Fusion of softmax labels with Gaussian-mixture priors: corrected VB for each mixand.
 
 Sources: N. Ahmed, E. Sample, M. Campbell (2013), "Bayesian multicategorical soft data fusion
-for human-robot collaboration", IEEE Trans. Robotics 29(1); ALGORITHMS.md, "Variational Bayes
-fusion of softmax x Gaussian" (a GM prior is fused per mixand, with corrected weights, skipping
+for human-robot collaboration", IEEE Trans. Robotics 29(1); docs/equations.md, "Mixture priors"
+(a GM prior is fused per mixand, with corrected weights, skipping
 mixands already almost entirely inside the observed class). Each (mixand, class) pair goes
 through the VB update of policies.belief.vb_gaussian and its correction (VBIS with Gauss-Hermite
 points)

@@ -14,9 +14,10 @@ Gaussian conditioning (``_lift``): the likelihood is constant along the compleme
 Also the batched inverse and log-determinant of SPD matrices both use (``_inv_logdet``).
 Internal helpers only (no public API).
 
-Sources: ALGORITHMS.md, "Variational Bayes fusion of softmax x Gaussian" (N. Ahmed, E. Sample,
-M. Campbell (2013), IEEE Trans. Robotics 29(1)); the conditioning formulas are the standard
-Gaussian ones (C. M. Bishop (2006), "Pattern Recognition and Machine Learning", sec. 2.3).
+Sources: docs/equations.md, "Variational Bayes fusion of softmax x Gaussian" (N. Ahmed,
+E. Sample, M. Campbell (2013), IEEE Trans. Robotics 29(1)); the conditioning formulas are the
+standard Gaussian ones (C. M. Bishop (2006), "Pattern Recognition and Machine Learning",
+sec. 2.3).
 """
 
 from __future__ import annotations

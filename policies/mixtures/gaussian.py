@@ -4,7 +4,7 @@ A mixture is ``sum_k w_k N(x; mu_k, Sigma_k)`` stored as ``log_w (K,)``, ``means
 ``covs (K, d, d)``. Weights need not sum to one (alpha functions of a POMDP are unnormalised
 mixtures); functions that need a density say so and normalise.
 
-Equations follow ALGORITHMS.md ("Gaussian mixtures") and Runnalls (2007) for moments.
+Equations follow docs/equations.md, "Gaussian mixtures", and Runnalls (2007) for moments.
 """
 
 from __future__ import annotations
@@ -179,7 +179,8 @@ def _pairwise_log_overlap(
 def inner_product(f: GaussianMixture, g: GaussianMixture) -> float:
     """``<f, g> = integral f g dx = sum_k sum_l w_k v_l N(mu_k; mu_l, Sigma_k + Sigma_l)``.
 
-    Signed weights are not supported here (log weights are magnitudes); see ALGORITHMS.md.
+    Signed weights are not supported here (log weights are magnitudes); see
+    docs/equations.md, "Signed mixtures" (policies.mixtures.signed).
     """
     return float(np.exp(log_inner_product(f, g)))
 
@@ -204,7 +205,7 @@ def predict(
     """Push a mixture through ``s' = A s + delta + w``, ``w ~ N(0, Q)``.
 
     Each mixand maps to ``N(A mu + delta, A Sigma A^T + Q)`` (Chapman-Kolmogorov for linear
-    Gaussian dynamics; ALGORITHMS.md, "Prediction").
+    Gaussian dynamics; docs/equations.md, "Prediction").
     """
     a = np.asarray(transition, dtype=float)
     delta = np.asarray(offset, dtype=float)

@@ -1,8 +1,8 @@
 """Pruning of negligible mixands and spatial pre-reduction of mixtures too large to reduce at once.
 
-Steps 2 and 4 of policies.mixtures.reduction.reduce_mixture (ALGORITHMS.md, "Mixture reduction":
-prune
-negligible weights first; pre-cluster large mixtures, then run Runnalls per cluster):
+Steps 2 and 4 of policies.mixtures.reduction.reduce_mixture (docs/equations.md,
+"Mixture reduction": prune negligible weights first; pre-cluster large mixtures, then run
+Runnalls per cluster):
 
 * :func:`_prune` merges every mixand holding less than ``prune_rel`` of the total weight into
   its cheapest partner under Runnalls' cost, with the moment-preserving merge (A. R. Runnalls

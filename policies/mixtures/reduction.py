@@ -2,8 +2,8 @@
 
 A mixture ``sum_k w_k N(x; mu_k, P_k)`` (``policies.mixtures.gaussian.GaussianMixture``, log-space
 weights) is reduced to at most ``K`` mixands by repeatedly merging the pair whose merge costs the
-least (ALGORITHMS.md, "Mixture reduction"; A. R. Runnalls, "Kullback-Leibler approach to Gaussian
-mixture reduction", IEEE Trans. Aerospace and Electronic Systems 43(3), 2007):
+least (docs/equations.md, "Mixture reduction"; A. R. Runnalls, "Kullback-Leibler approach to
+Gaussian mixture reduction", IEEE Trans. Aerospace and Electronic Systems 43(3), 2007):
 
 * Moment-preserving merge of a set ``S`` (Runnalls 2007, eqs. 2-4)::
 
@@ -79,7 +79,8 @@ def merge_moments(
 ) -> tuple[float, FloatArray, FloatArray]:
     """Moment-preserving merge of mixands ``(log_w (m,), means (m,d), covs (m,d,d))``.
 
-    Returns ``(log w, mu, P)`` with (Runnalls 2007, eqs. 2-4; ALGORITHMS.md)::
+    Returns ``(log w, mu, P)`` with (Runnalls 2007, eqs. 2-4; docs/equations.md,
+    "Mixture reduction")::
 
         w = sum_i w_i,   mu = sum_i w_i mu_i / w,
         P = sum_i w_i (P_i + (mu_i - mu)(mu_i - mu)^T) / w.

@@ -1,7 +1,7 @@
 """Exact batched form of greedy Runnalls reduction, the core of ``reduce_mixture``.
 
 Plain greedy Runnalls (A. R. Runnalls (2007), IEEE Trans. Aerospace and Electronic Systems
-43(3); ALGORITHMS.md, "Mixture reduction") merges the globally cheapest pair, one merge at a
+43(3); docs/equations.md, "Mixture reduction") merges the globally cheapest pair, one merge at a
 time (policies.mixtures.reduction.reduce_greedy_runnalls). :func:`_greedy_batched` makes exactly
 the same
 merge sequence, so with pruning off ``reduce_mixture`` returns bit-for-bit the reference's

@@ -6,7 +6,7 @@ per merge here, 100 ms for 1000 -> 20 mixands. Compiled, the same loop is a few
 microseconds per merge. Same algorithm and merge order as the NumPy reference
 ``policies.mixtures.reduction.reduce_greedy_runnalls`` (ties aside).
 
-Runnalls (2007), ALGORITHMS.md "Mixture reduction": merging ``i`` and ``j`` gives
+Runnalls (2007); docs/equations.md, "Mixture reduction": merging ``i`` and ``j`` gives
 
     w = w_i + w_j,  mu = (w_i mu_i + w_j mu_j) / w,
     P = (w_i P_i + w_j P_j) / w + (w_i w_j / w^2) (mu_i - mu_j)(mu_i - mu_j)^T,

@@ -3,7 +3,7 @@
 Shared by both reducers of policies.mixtures.reduction (and the batched greedy of
 policies.mixtures.runnalls_batched), so that their costs are bit-identical. Equations of A. R.
 Runnalls, "Kullback-Leibler approach to Gaussian mixture reduction", IEEE Trans. Aerospace and
-Electronic Systems 43(3), 2007 (ALGORITHMS.md, "Mixture reduction"):
+Electronic Systems 43(3), 2007 (docs/equations.md, "Mixture reduction"):
 
 * moment-preserving merge of a pair (eqs. 2-4), :func:`_merge_pairs`::
 

@@ -88,7 +88,7 @@ def log_overlaps(
     """``log N(mu_a; mu_b + t_m, S_a + S_b)`` for every pair and shift: ``(M, Ka, Kb)``.
 
     This is ``log integral N(x; mu_a, S_a) N(x; mu_b + t_m, S_b) dx`` (Gaussian product rule,
-    ALGORITHMS.md "Gaussian mixtures"). ``shifts (M,d)`` (default one zero shift) share the
+    docs/equations.md, "Gaussian mixtures"). ``shifts (M,d)`` (default one zero shift) share the
     covariance sum, so it is factorised once for all of them (the solver's move actions).
     """
     ka, d = means_a.shape

@@ -5,7 +5,7 @@ continuous POMDPs" (GM alphas, closed-form backups); L. Burks, N. Ahmed (2017), 
 continuous state POMDP planning with semantic observations" (VB for softmax observations);
 M. Spaan, N. Vlassis (2005), "Perseus" (randomised point-based backups).
 
-Backup (ALGORITHMS.md, "Room-level continuous POMDP"). For an alpha ``alpha(s')`` and an
+Backup (docs/equations.md, "Room-level VB-POMDP"). For an alpha ``alpha(s')`` and an
 observation with likelihood ``P(o|s')``,
 
     alpha_{a,o}(s) = integral p(s'|s,a) P(o|s') alpha(s') ds',
@@ -65,9 +65,9 @@ OBSERVATIONS = (("det", "yes"), ("det", "no"), ("none", "yes"), ("none", "no"))
 # Pieces below this fraction of their alpha's total |weight| are dropped (mixands that the
 # observation region does not reach: their contribution to any value is below 1e-6 relative).
 _PIECE_PRUNE = 1e-6
-# Before Runnalls reduction, mixands below 1e-3 of a sign's mass are merged into their
-# cheapest partner (moment preserving): on kitchen backups (~200 mixands) this halved the
-# reduction time and did not change its error (which the cap dominates).
+# Before Runnalls reduction, mixands below 1e-3 of the alpha's total |weight| (both signs
+# together) are dropped (SignedMixture.pruned): on kitchen backups (~200 mixands) this halved
+# the reduction time and did not change its error (which the cap dominates).
 _REDUCE_PRUNE = 1e-3
 
 
