@@ -1,4 +1,4 @@
-"""Generated maps for scaling figures: a map and its mirror image, joined by one door.
+"""A map and its mirror image, joined by one door: the scaling figures' doubled map.
 
 ``make_doubled_map`` reflects every entity of the map across its top edge (``y -> 2 max_y -
 y``), renames the copies ``"<name> 2"``, and adds a door between a room touching the top edge

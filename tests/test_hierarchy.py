@@ -218,13 +218,33 @@ def test_decide_weighs_object_questions_by_the_search_rooms_belief(
         assert q.value == pytest.approx(u - (1.0 - p), abs=1e-9), q.text
     # By hand: the best object question is worth 0 - (1 - 0.6) = -0.4 ...
     assert max(q.value for q in objs) == pytest.approx(-0.4, abs=1e-3)  # p's tolerance above
-    # ... so it comes after every room question better than -0.4 (here: library and kitchen,
-    # the two rooms holding the robber), not second as it would at p = 1.
+    # ... so it comes after every room question better than -0.4 (here: the kitchen, the
+    # other room holding the robber; the cop's own room is not asked about), not second as it
+    # would be at p = 1.
     first_obj = next(i for i, q in enumerate(d.questions) if q.kind == "object")
     better_rooms = [q.text for q in rooms if q.value >= -(1.0 - p)]  # ties: rooms first
     assert [q.text for q in d.questions[:first_obj]] == better_rooms
-    assert {"Is the robber inside the library?", "Is the robber inside the kitchen?"} <= set(
-        better_rooms)
+    assert "Is the robber inside the kitchen?" in better_rooms
+    assert "Is the robber inside the library?" not in {q.text for q in rooms}
+
+
+def test_no_room_question_about_the_cops_own_route(map_a: Map, policy_set: PolicySet) -> None:
+    # The robber surely in the kitchen, the cop in the study: it drives study -> hallway ->
+    # kitchen, and asks about none of those rooms (their answers would come when it is
+    # there anyway); with ask_on_route it may.
+    kit = map_a.room("kitchen").centroid_xy
+    belief = GaussianMixture(np.zeros(1), np.array([kit]), np.array([0.05 * np.eye(2)]))
+    study = map_a.room("study").centroid_xy
+    route = set(room_path(map_a, "study", "kitchen"))
+    assert {"study", "kitchen"} <= route and len(route) >= 3
+    d = policy_set.hierarchy(map_a).decide(belief, (*study, 0.0), 100)
+    assert d.search_room == "kitchen"
+    asked = {q.statement.reference for q in d.questions if q.kind == "room"}
+    assert asked and not asked & route, asked
+    loose = policy_set.hierarchy(map_a, HierarchyParams(ask_on_route=True))
+    asked_all = {q.statement.reference for q in loose.decide(belief, (*study, 0.0), 100).questions
+                 if q.kind == "room"}
+    assert route <= asked_all
 
 
 def test_bad_inputs_give_clear_errors(map_a: Map, hier: HierarchicalPolicy,

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from cnr.solve_cli import register
 from maps import bundled_map_path
-from maps.generate import make_doubled_map
 from maps.loader import dump_map_yaml, parse_map, to_yaml_dict
+from maps.mirror import make_doubled_map
 from maps.model import Map
 from policies.planning.policy_store import StalePolicyError
 from policies.planning.room_pomdp import RoomPOMDPParams

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from maps.generate import make_doubled_map
+from maps.mirror import make_doubled_map
 from maps.model import Map
 from policies.mixtures.gaussian import GaussianMixture
 from policies.planning.hierarchy import HierarchyParams

@@ -23,6 +23,7 @@ from policies.belief.codebook import Codebook, Statement, StatementSource, make_
 from policies.belief.filter_step import StepInput, fusion_step, initial_belief
 from policies.belief.observation_models import Relation
 from policies.belief.params import FusionParams
+from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture, moments
 from policies.param_checks import check_numbers
 from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
@@ -76,6 +77,8 @@ class EpisodeParams:
     human: HumanParams = field(default_factory=HumanParams)
     fusion: FusionParams = field(default_factory=FusionParams)
     record_trace: bool = True
+    # Record the top room's probability and truth each step (about 1 ms a step).
+    record_top_room: bool = True
     # A diagnostic ceiling, not a robot: "Is the robber inside <the room it is really in>?"
     # goes before the agent's own questions whenever a slot is free (max_outstanding) and it
     # is not already waiting, with no cooldown. It measures how much better questions could
@@ -87,7 +90,7 @@ class EpisodeParams:
             raise ValueError(f"EpisodeParams.oracle_room_question must be true or false, "
                              f"got {self.oracle_room_question!r}")
         check_numbers(
-            self, skip=("robber_mode", "human", "fusion", "record_trace",
+            self, skip=("robber_mode", "human", "fusion", "record_trace", "record_top_room",
                         "oracle_room_question"),
             positive=("dt_s", "physics_dt_s", "robber_speed_mps", "cop_v_max_mps",
                       "cop_omega_max_rps", "view_range_m", "view_half_fov_rad"),
@@ -141,6 +144,9 @@ class EpisodeResult:
     pushes: int
     statements: tuple[StatementRecord, ...]
     trace: tuple[StepRecord, ...] = ()
+    #: Per fused step: the belief's most likely room's probability, and whether the robber
+    #: was in it (the reliability of the room belief, ``cnr bench generalize``).
+    top_room: tuple[tuple[float, bool], ...] = ()
 
 
 def answer_statement(answer: Answer) -> Statement | None:
@@ -201,6 +207,7 @@ class Episode:
         self.questions_asked = self.answers = self.pushes = 0
         self.statements: list[StatementRecord] = []
         self.trace: list[StepRecord] = []
+        self.top_room: list[tuple[float, bool]] = []
         self._asked_at: dict[Statement, float] = {}
         self._decide(0.0)
 
@@ -282,6 +289,8 @@ class Episode:
         # A detection the human rejected was a false alarm: the cop saw nothing there.
         self.belief = self._fuse(StepInput(pose_t, fused, False))
         self._record(t, detected)
+        if p.record_top_room:
+            self._record_top_room()
         self._decide(t)
         return False
 
@@ -299,6 +308,13 @@ class Episode:
             (float(mu[0]), float(mu[1])),
             (float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])), detected))
 
+    def _record_top_room(self) -> None:
+        mass = exact_mass(self.belief, self.world)
+        total = sum(mass.values())
+        top = max(mass, key=lambda r: mass[r])
+        truth = self.world.room_at(self.robber.x_m, self.robber.y_m)
+        self.top_room.append((mass[top] / total if total > 0 else 0.0, truth == top))
+
     def run(self) -> EpisodeResult:
         while self.step_index < self.params.max_steps and not self.step():
             pass
@@ -309,7 +325,7 @@ class Episode:
             self.agent.name, self.condition, self.start_room, self.seed,
             self.step_index if self.captured else self.params.max_steps, self.captured,
             self.questions_asked, self.answers, self.pushes, tuple(self.statements),
-            tuple(self.trace))
+            tuple(self.trace), tuple(self.top_room))
 
 
 def run_episode(world: Map, agent: Agent, condition: str, start_room: str, seed: int,

@@ -36,7 +36,7 @@ from policies.param_checks import check_numbers
 from policies.planning.discrete_pomdp import DiscretePOMDP
 from policies.planning.pbvi import AlphaPolicy, lookahead_q
 from policies.planning.room_graph_pomdp import decode_action
-from policies.planning.room_paths import trim_passed, waypoints
+from policies.planning.room_paths import room_path, trim_passed, waypoints
 from policies.planning.room_policy import RoomPolicy
 from policies.planning.room_pomdp import Move, Question
 
@@ -66,9 +66,14 @@ class HierarchyParams:
     # 4-D belief: they change the values by less, and each costs a row of the decision.
     room_prune_rel: float = 1e-4
     room_belief: Literal["exact", "hard"] = "exact"
+    # Ask about the rooms on the cop's own route (its room, the rooms it drives through, the
+    # search room). Off: an answer comes 4-6 steps after the question, when the cop has
+    # already looked there or is on its way anyway, and a true "no" about the destination
+    # turns it around mid-route; the viewcone answers those rooms for free.
+    ask_on_route: bool = False
 
     def __post_init__(self) -> None:
-        check_numbers(self, skip=("room_belief",), positive=("cop_std_m",))
+        check_numbers(self, skip=("room_belief", "ask_on_route"), positive=("cop_std_m",))
         if self.room_belief not in ("exact", "hard"):
             raise ValueError(
                 f"HierarchyParams.room_belief must be 'exact' or 'hard', got {self.room_belief!r}"
@@ -295,9 +300,11 @@ class HierarchicalPolicy:
         search, ask = decode_action(rooms, best)
         s = rooms.index(search)
         # Ask-room questions valued given the chosen search room: Q(search*, ask).
+        on_route = () if self.params.ask_on_route else room_path(self.world, cop_room, search)
         room_qs = [
             (self._room_statement(r), f"Is the robber inside the {r}?", float(v))
             for r, v in zip(rooms, q.reshape(len(rooms), len(rooms))[s], strict=True)
+            if r not in on_route
         ]
         room_qs.sort(key=lambda t: -t[2])
 
