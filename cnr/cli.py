@@ -15,6 +15,7 @@ from rich.table import Table
 from cnr import serve_cli, solve_cli
 from cnr.bench.cli import bench_app
 from cnr.experiment import cli as experiment_cli
+from cnr.experiment import trace_cli
 from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
 
@@ -29,6 +30,7 @@ serve_cli.register(app)  # serve, demo, export
 robot_agent_cli.register(app)  # robot, camera
 solve_cli.register(app)  # solve
 experiment_cli.register(app)  # experiment
+trace_cli.register(app)  # trace
 
 
 

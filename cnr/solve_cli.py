@@ -15,24 +15,17 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
-
-from maps import resolve_map_path
-from maps.loader import MapError, load_map
-from policies.planning.policy_store import StalePolicyError
-from policies.planning.room_pomdp import RoomPOMDPParams
-from server.policy_file import (
-    PolicyFileError,
-    default_policy_path,
-    load_policy_set,
-    write_policy_set,
-)
 
 __all__ = ["register", "solve"]
 
 #: The original deployed policies (paper's testbed): per room 37-55 alphas of 12-29 mixands.
 ORIGINAL_SIZE = "37-55 alphas x 12-29 mixands"
+#: ``RoomPOMDPParams().step_m``, the ``--step-m`` default, written out so that the command's
+#: definition (and ``cnr --help``) does not import the policies, numpy and numba; the maps,
+#: the policies and the server are imported when the command runs. tests/test_cli_startup.py
+#: checks that the two agree.
+DEFAULT_STEP_M = 0.5
 
 
 def _fail(console: Console, message: str) -> None:
@@ -66,14 +59,26 @@ def solve(
     upper_beliefs: Annotated[int, typer.Option(help="PBVI belief points (upper).")] = 200,
     upper_iterations: Annotated[int, typer.Option(help="PBVI iterations (upper).")] = 300,
     step_m: Annotated[float, typer.Option(help="Cop move per room-policy step [m].")] = (
-        RoomPOMDPParams().step_m),
+        DEFAULT_STEP_M),
     check: Annotated[bool, typer.Option(
         "--check", help="Only check that the file is current for this map (exit 2 if not).")
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Solve every room policy and the upper policy of a map, and write them to one file."""
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+
+    from maps import resolve_map_path
+    from maps.loader import MapError, load_map
+    from policies.planning.policy_store import StalePolicyError
+    from policies.planning.room_pomdp import RoomPOMDPParams
     from policies.planning.solve_map import UPPER_TASK, solve_policies
+    from server.policy_file import (
+        PolicyFileError,
+        default_policy_path,
+        load_policy_set,
+        write_policy_set,
+    )
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:

@@ -11,15 +11,19 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 
-from maps.model import Map
-from robot_agent.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings
+if TYPE_CHECKING:
+    from maps.model import Map
+    from robot_agent.zenoh_config import ZenohSettings
 
 STATUS_EVERY_S = 5.0
+#: ``robot_agent.zenoh_config.DEFAULT_ENDPOINT``, written out for the ``--connect`` help so that
+#: defining the commands (``cnr --help``) imports neither zenoh nor numpy; the commands import
+#: them when they run. tests/test_cli_startup.py checks that the two agree.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
 class Role(StrEnum):
@@ -65,6 +69,8 @@ def _load_world(name_or_path: str) -> Map:
 def _settings(connect: list[str] | None, listen: list[str] | None, zmode: ZMode,
               user: str | None, password: str | None, tls_root_ca: Path | None,
               tls_cert: Path | None, tls_key: Path | None) -> ZenohSettings:
+    from robot_agent.zenoh_config import ZenohSettings
+
     try:
         return ZenohSettings(
             mode=zmode.value, connect=tuple(connect or [DEFAULT_ENDPOINT]),
@@ -104,6 +110,8 @@ def robot(
     tls_key: KeyOpt = None,
 ) -> None:
     """Run a simulated cop (odometry, detections, camera) or robber (true pose)."""
+    import numpy as np
+
     from robot_agent import wire
     from robot_agent.nodes import CopNode, RobberNode
 

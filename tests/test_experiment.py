@@ -21,13 +21,8 @@ from cnr.experiment.agents import (
     make_agent,
     sweep_points,
 )
-from cnr.experiment.episode import (
-    CONDITIONS,
-    Episode,
-    EpisodeParams,
-    EpisodeSeeds,
-    answer_statement,
-)
+from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds, answer_statement
+from cnr.experiment.names import CONDITIONS
 from cnr.experiment.runner import bootstrap_ci, plan_runs, run_experiment
 from maps.model import Map
 from policies.belief.codebook import StatementSource, make_statement
@@ -217,6 +212,26 @@ def test_bootstrap_ci_covers_the_mean():
     # Standard error 2/sqrt(400) = 0.1: the 95% interval is about +-0.2 around the sample mean.
     assert lo < x.mean() < hi
     assert 0.3 < hi - lo < 0.5
+
+
+def test_bootstrap_ci_is_the_hand_written_percentile_bootstrap():
+    # scipy.stats.bootstrap replaced our own resampling: from the same generator it draws the
+    # same resamples, so the intervals (and the generator's state after) are the old ones.
+    steps = np.random.default_rng(3).integers(5, 300, 600)
+    diffs = steps[:300] - steps[300:]
+    for x in (steps, diffs, steps[:150]):
+        new_rng, old_rng = np.random.default_rng(7), np.random.default_rng(7)
+        means = x[old_rng.integers(0, len(x), size=(2000, len(x)))].mean(axis=1)
+        old = np.quantile(means, [0.025, 0.975])
+        assert bootstrap_ci(x, new_rng, 2000) == pytest.approx(old, rel=1e-12, abs=1e-12)
+        assert new_rng.integers(1 << 30) == old_rng.integers(1 << 30)
+
+
+def test_bootstrap_ci_small_and_constant_samples():
+    rng = np.random.default_rng(0)
+    assert all(math.isnan(v) for v in bootstrap_ci([], rng))
+    assert bootstrap_ci([7.0], rng) == [7.0, 7.0]
+    assert bootstrap_ci([4.0] * 20, rng) == [4.0, 4.0]
 
 
 def test_cli_runs_and_rejects_bad_input(map_a, tmp_path):

@@ -97,3 +97,19 @@ def test_the_benchmark_family() -> None:
         assert len(world.rooms) == member.rooms
         assert _cycles(world) == member.cycles
         assert _reachable(world) == set(world.room_names())
+
+
+def test_the_command_writes_a_map_that_checks(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cnr.maps_cli import maps_app
+
+    out = tmp_path / "floor.yaml"
+    r = CliRunner().invoke(maps_app, ["generate", "--rooms", "7", "--seed", "3", "--cycles",
+                                      "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert CliRunner().invoke(maps_app, ["check", str(out)]).exit_code == 0
+    assert load_map(out).digest == generate_map(7, 3, 2).digest
+    bad = CliRunner().invoke(maps_app, ["generate", "--rooms", "3", "--out", str(out)])
+    assert bad.exit_code == 2
+    assert "--rooms: 3 is outside [4, 16]" in bad.output

@@ -8,7 +8,7 @@ import pytest
 
 from cnr.experiment.episode import EpisodeParams
 from cnr.experiment.overrides import apply_overrides
-from robot_agent.sim_human import HumanParams
+from robot_agent.human_params import HumanParams
 
 
 @dataclass(frozen=True)

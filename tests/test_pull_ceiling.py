@@ -38,7 +38,7 @@ def test_oracle_asks_about_the_true_room_first(map_a):
 def test_oracle_is_asked_again_without_cooldown(map_a):
     # Answers at once: the oracle question is back in the queue at the next step, within
     # the 10 s cooldown that keeps the agent's own questions from repeating.
-    from robot_agent.sim_human import HumanParams
+    from robot_agent.human_params import HumanParams
 
     p = EpisodeParams(oracle_room_question=True, max_steps=8, confirm_prob=0.0,
                       human=HumanParams(answer_delay_s=0.0))

@@ -28,7 +28,8 @@ from policies.belief.codebook import (
 )
 from policies.belief.observation_models import Relation
 from policies.belief.params import FusionParams
-from robot_agent.sim_human import Answer, HumanOutput, HumanParams, Push, SimulatedHuman
+from robot_agent.human_params import HumanParams
+from robot_agent.sim_human import Answer, HumanOutput, Push, SimulatedHuman
 from robot_agent.statement_truth import statement_holds
 
 COP = (4.33, 0.29, math.pi)  # mapA's cop start, in the hallway facing west

@@ -313,3 +313,12 @@ def bench_service_cmd(
 
     figures = {f"sessions_{n}": run(n, seconds) for n in (sessions or [1, 10])}
     _emit("cnr bench service", figures, as_json)
+
+
+def _register_generalize() -> None:
+    from cnr.bench.generalize_cli import register
+
+    register(bench_app)
+
+
+_register_generalize()

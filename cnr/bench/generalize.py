@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from cnr.experiment.agents import BASELINES, HIERARCHY, PolicyFileLoader
-from cnr.experiment.episode import CONDITIONS, EpisodeResult
+from cnr.experiment.agents import PolicyFileLoader
+from cnr.experiment.episode import EpisodeResult
+from cnr.experiment.names import BASELINES, CONDITIONS, HIERARCHY
 from cnr.experiment.runner import BOOTSTRAP_SEED, bootstrap_ci, run_experiment
 from maps.model import Map
 from server.policy_file import default_policy_path, load_policy_set, write_policy_set
@@ -74,7 +75,7 @@ def ensure_policies(world: Map, cache_dir: Path, solve: SolveSettings, workers: 
     try:
         policy = load_policy_set(path, world)
         record = json.loads(record_path.read_text()) if record_path.is_file() else {}
-        if policy.info == _info(solve) and record:
+        if record and all(policy.info.get(k) == v for k, v in _info(solve).items()):
             return path, record
     except (StalePolicyError, PolicyFileError):
         pass

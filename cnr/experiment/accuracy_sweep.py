@@ -19,8 +19,8 @@ from typing import Any
 
 from scipy.stats import binomtest
 
-from cnr.experiment.agents import HIERARCHY
 from cnr.experiment.episode import EpisodeParams
+from cnr.experiment.names import HIERARCHY
 from cnr.experiment.pull_ceiling import Variant, run_pull_ceiling
 from maps.model import Map
 

@@ -1,4 +1,5 @@
-"""Search agents: the hierarchical POMDP policy and the three baselines it is compared with.
+"""Search agents: the hierarchical POMDP policy and the baselines it is compared with
+(``BASELINES``, each described in ``DESCRIPTIONS``).
 
 An agent sees only what the cop knows (its belief and its own pose) and answers where to
 drive (a waypoint path through doors) and which yes/no questions it would ask, best first.
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from cnr.experiment.names import AGENTS, GREEDY_ASK, GREEDY_INFO, HIERARCHY, POMCP_100X
 from maps.model import Map, Pose2D
 from policies.belief.codebook import Statement
 from policies.belief.room_probability import exact_mass
@@ -21,13 +23,20 @@ from robot_agent.sim_world import clearance_m
 
 Point = tuple[float, float]
 
-#: Agent names the experiment knows: the hierarchy, and the baselines.
-HIERARCHY = "hierarchy"
-BASELINES = ("never_ask", "greedy_room", "fixed_sweep")
-#: A heuristic questioner (greedy room search asking about the likeliest rooms): the stand-in
-#: for the conditions while no solved hierarchy is available, and in fast tests.
-GREEDY_ASK = "greedy_ask"
-AGENTS = (HIERARCHY, *BASELINES, GREEDY_ASK)
+#: What each agent is, as summaries and figures print it (an agent missing here is shown by
+#: name alone).
+DESCRIPTIONS = {
+    HIERARCHY: "the hierarchical POMDP policy: room search and questions",
+    "never_ask": "the hierarchy without questions (= push only under 'both')",
+    "greedy_room": "go to the likeliest room (exact belief mass) and sweep it; no questions",
+    "fixed_sweep": "sweep every room in a fixed tour; ignores the belief",
+    GREEDY_INFO: "greedy room search asking the questions of largest expected information "
+                 "gain about the robber's room",
+    GREEDY_ASK: "greedy room search asking whether the robber is in the next likeliest rooms",
+    "pomcp": "POMCP (pomdp-py) on a room-level model, as many simulations as the hierarchy's "
+             "decision time allows",
+    POMCP_100X: "POMCP (pomdp-py) with 100 times the pomcp agent's simulations",
+}
 #: Sweep lanes this far apart [m]: about the viewcone's diameter at its 1.5 m range
 #: (2 * 1.5 * sin 30 deg = 1.5 m), so neighbouring lanes' cones just meet.
 LANE_SPACING_M = 1.5
@@ -175,8 +184,9 @@ class FixedSweep:
 
 class HierarchyAgent:
     """The hierarchical POMDP policy (``policies.planning.hierarchy``); ``ask=False`` is the
-    NeverAsk
-    baseline: the same moves, no questions.
+    ``never_ask`` baseline: the hierarchy without questions, the same moves. Under "both" it
+    hears only the operator's pushes, so it is the hierarchy under "push_only" by construction
+    (the same moves and pushes, seed for seed), not a separate method.
 
     ``n_questions=None`` (default) returns every distinct question, best first: the episode
     asks the best ones that are not locked out (cooldown) until ``max_outstanding`` are
@@ -221,8 +231,9 @@ class PolicyFileLoader:
         return load_policy_set(Path(self.path), world).hierarchy(world)
 
 
-def make_agent(name: str, world: Map, hierarchy: Any = None) -> Agent:
-    """A fresh agent by name; ``hierarchy`` (a HierarchicalPolicy) for the policy's agents."""
+def make_agent(name: str, world: Map, hierarchy: Any = None, seed: int = 0) -> Agent:
+    """A fresh agent by name; ``hierarchy`` (a HierarchicalPolicy) for the policy's agents;
+    ``seed`` for the agents that draw random numbers (POMCP)."""
     if name in (HIERARCHY, "never_ask"):
         if hierarchy is None:
             raise ValueError(f"agent {name!r} needs a solved hierarchical policy (--policies)")
@@ -233,4 +244,13 @@ def make_agent(name: str, world: Map, hierarchy: Any = None) -> Agent:
         return GreedyRoom(world, ask_rooms=2)
     if name == "fixed_sweep":
         return FixedSweep(world)
+    if name == GREEDY_INFO:
+        from cnr.experiment.info_agent import GreedyInfo
+
+        return GreedyInfo(world)
+    if name in ("pomcp", POMCP_100X):  # imports pomdp-py only when asked for
+        from cnr.experiment.pomcp_agent import PomcpAgent
+        from cnr.experiment.pomcp_model import BUDGET_100X_SIMS
+
+        return PomcpAgent(world, BUDGET_100X_SIMS if name == POMCP_100X else None, seed, name=name)
     raise ValueError(f"unknown agent {name!r}; known: {', '.join(AGENTS)}")

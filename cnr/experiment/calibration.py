@@ -39,8 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from cnr.experiment.agents import HIERARCHY, make_agent
+from cnr.experiment.agents import make_agent
 from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds
+from cnr.experiment.names import HIERARCHY
 from cnr.replay import step_inputs
 from cnr.replay_log import ReplayLog
 from maps.model import Map

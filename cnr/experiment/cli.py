@@ -9,7 +9,7 @@ import itertools
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -23,13 +23,14 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from cnr.experiment.agents import AGENTS, BASELINES, HIERARCHY, PolicyFileLoader, room_tour
-from cnr.experiment.episode import CONDITIONS, EpisodeParams
-from cnr.experiment.overrides import apply_overrides
+from cnr.experiment.names import AGENTS, BASELINES, CONDITIONS, HIERARCHY
 from cnr.tables import results_table
-from maps.model import Map
-from policies.planning.room_paths import waypoints
-from robot_agent.sim_human import HumanParams, watched_cameras
+
+# The experiment itself (numpy, numba, the policies, the simulation) is imported when a command
+# runs, not when `cnr --help` defines them.
+if TYPE_CHECKING:
+    from maps.model import Map
+    from robot_agent.human_params import HumanParams
 
 #: Default number of robber start rooms on a map the paper did not run (it used three on A).
 N_START_ROOMS = 3
@@ -54,6 +55,9 @@ def default_start_rooms(world: Map) -> list[str]:
 def far_rooms(world: Map, n: int = N_START_ROOMS) -> list[str]:
     """The ``n`` rooms whose centroids are farthest from the cop's start along the door-to-door
     route (ties in map order); the cop's own room is never among them."""
+    from cnr.experiment.agents import room_tour
+    from policies.planning.room_paths import waypoints
+
     start = (world.cop_start.x_m, world.cop_start.y_m)
     here = world.room_at(*start)
 
@@ -70,6 +74,9 @@ def far_rooms(world: Map, n: int = N_START_ROOMS) -> list[str]:
 def human_params(world: Map, assignments: list[str]) -> HumanParams:
     """The default simulated operator with ``--human KEY=VALUE`` settings applied; watched
     cameras are checked against ``world`` here, not in every worker."""
+    from cnr.experiment.overrides import apply_overrides
+    from robot_agent.human_params import HumanParams, watched_cameras
+
     params = apply_overrides(HumanParams(), assignments, "--human")
     try:
         watched_cameras(world, params)
@@ -98,11 +105,9 @@ def _solve(world: Map, path: Path, workers: int, console: Console) -> None:
         tasks = {UPPER_TASK: bar.add_task("upper", total=None)}
         for r in world.room_names():
             tasks[r] = bar.add_task(r, total=None)
-        best: dict[str, int] = {}
 
         def progress(task: str, done: int, total: int) -> None:
-            best[task] = max(best.get(task, 0), done)  # pool reports may come out of order
-            bar.update(tasks[task], completed=best[task], total=total)
+            bar.update(tasks[task], completed=done, total=total)  # stale reports are dropped
 
         policy_set, _ = solve_policies(world, workers=workers, progress=progress)
     write_policy_set(path, policy_set)
@@ -139,6 +144,8 @@ def experiment(
         help="Diagnostic ceiling: each step first asks about the robber's true room.")] = False,
 ) -> None:
     """Run the paper's four input conditions and the baselines on simulated worlds."""
+    from cnr.experiment.agents import PolicyFileLoader
+    from cnr.experiment.episode import EpisodeParams
     from cnr.experiment.runner import run_experiment
     from maps import resolve_map_path
     from maps.loader import MapError, load_map

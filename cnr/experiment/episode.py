@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from cnr.experiment.agents import Agent
+from cnr.experiment.names import CONDITIONS
 from maps.model import Map
 from policies.belief.codebook import Codebook, Statement, StatementSource, make_statement
 from policies.belief.filter_step import StepInput, fusion_step, initial_belief
@@ -26,7 +27,8 @@ from policies.belief.params import FusionParams
 from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture, moments
 from policies.param_checks import check_numbers
-from robot_agent.sim_human import Answer, HumanParams, Push, SimulatedHuman
+from robot_agent.human_params import HumanParams
+from robot_agent.sim_human import Answer, Push, SimulatedHuman
 from robot_agent.sim_world import (
     CopSim,
     RobberSim,
@@ -35,8 +37,6 @@ from robot_agent.sim_world import (
     viewcone_sees,
 )
 
-#: The paper's four input conditions.
-CONDITIONS = ("no_human", "push_only", "pull_only", "both")
 #: The condition pairs the experiment compares, (a, b) for ``steps(a) - steps(b)``.
 CONDITION_PAIRS = (("both", "push_only"), ("pull_only", "push_only"), ("push_only", "no_human"),
                    ("both", "pull_only"))

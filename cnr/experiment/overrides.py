@@ -1,7 +1,7 @@
 """``KEY=VALUE`` overrides of a parameter dataclass, as the command line gives them.
 
 ``cnr experiment --human p_correct=1 --human answer_delay_s=3`` changes the simulated
-operator (``robot_agent.sim_human.HumanParams``) field by field. A value is read as the
+operator (``robot_agent.human_params.HumanParams``) field by field. A value is read as the
 field's annotated type: a number, ``true``/``false``, a string, ``none`` for an optional field,
 and a list separated by ``;`` for a tuple field (``watched_cameras=study camera;hallway
 camera``). The dataclass still checks the values it gets, so a probability of 2 is refused by

@@ -23,7 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cnr.experiment.episode import CONDITIONS, EpisodeResult
+from cnr.experiment.episode import EpisodeResult
+from cnr.experiment.names import CONDITIONS
 from maps.model import Map
 
 _DPI = 100
@@ -60,7 +61,11 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
                                   if r.policy == policy and r.condition == c], s))
     for b, s in summary["baselines"].items():
         cells.append((b, b, [r.steps for r in results if r.policy == b], s))
-    fig, ax = plt.subplots(figsize=(1.6 * max(3, len(cells)) + 1, 4.5))
+    # What each baseline is, under the axis: never_ask under "both" is push only, for one.
+    known = summary.get("descriptions", {})
+    notes = [f"{b}: {known[b]}" for b in summary["baselines"] if b in known]
+    height = 4.5 + 0.2 * len(notes)
+    fig, ax = plt.subplots(figsize=(1.6 * max(3, len(cells)) + 1, height))
     rng = np.random.default_rng(0)  # jitter only: fixed so the figure is reproducible
     for i, (_label, pol, steps, s) in enumerate(cells):
         colour = "tab:blue" if pol == policy else "tab:gray"
@@ -83,7 +88,9 @@ def plot_steps(results: Sequence[EpisodeResult], summary: dict[str, Any], path: 
     ax.set_ylabel("policy steps to capture")
     ax.set_title(f"{summary['map']}: steps to capture (mean and 95% CI; blue: {policy})")
     ax.legend(loc="upper center")
-    fig.tight_layout()
+    if notes:
+        fig.text(0.01, 0.01, "\n".join(notes), fontsize=8, va="bottom", ha="left")
+    fig.tight_layout(rect=(0.0, (0.2 * len(notes) + 0.1) / height if notes else 0.0, 1.0, 1.0))
     return save_figure(fig, path)
 
 

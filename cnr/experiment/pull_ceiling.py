@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from cnr.experiment.agents import HIERARCHY
 from cnr.experiment.episode import EpisodeParams, EpisodeResult
+from cnr.experiment.names import HIERARCHY
 from cnr.experiment.runner import (
     BOOTSTRAP_SEED,
     cell_figures,

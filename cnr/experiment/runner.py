@@ -19,16 +19,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
-from cnr.experiment.agents import BASELINES, HIERARCHY, make_agent
-from cnr.experiment.episode import (
-    CONDITION_PAIRS,
-    CONDITIONS,
-    EpisodeParams,
-    EpisodeResult,
-    run_episode,
-)
+from cnr.experiment.agents import DESCRIPTIONS, make_agent
+from cnr.experiment.episode import CONDITION_PAIRS, EpisodeParams, EpisodeResult, run_episode
 from cnr.experiment.log_contrast import bundled_contrast
+from cnr.experiment.names import BASELINES, CONDITIONS, HIERARCHY
 from maps.model import Map
 
 Progress = Callable[[int, int], None]
@@ -112,7 +108,7 @@ def _hierarchy() -> Any:
 def _run_one(spec: RunSpec) -> tuple[int, EpisodeResult]:
     world, params = _WORKER["world"], _WORKER["params"]
     needs = spec.policy in (HIERARCHY, "never_ask")
-    agent = make_agent(spec.policy, world, _hierarchy() if needs else None)
+    agent = make_agent(spec.policy, world, _hierarchy() if needs else None, spec.seed)
     if spec.seed not in TRACE_SEEDS:
         params = _replace_trace(params)
     result = run_episode(world, agent, spec.condition, spec.start_room, spec.seed, params,
@@ -162,14 +158,26 @@ def execute(world: Map, specs: Sequence[RunSpec], params: EpisodeParams, entropy
 
 def bootstrap_ci(values: Sequence[float], rng: np.random.Generator,
                  n: int = BOOTSTRAP_RESAMPLES) -> list[float]:
-    """Percentile bootstrap (Efron 1979): resample with replacement, take the 2.5% and 97.5%
-    quantiles of the resampled means."""
+    """Percentile bootstrap (Efron 1979) of the mean, ``scipy.stats.bootstrap``: ``n``
+    resamples with replacement drawn from ``rng``, the 2.5% and 97.5% quantiles of their means.
+
+    It replaced a hand-written one (``x[rng.integers(0, len(x), (n, len(x)))].mean(axis=1)``
+    and ``np.quantile``), measured on the experiment's own data (the 14 intervals of map A's
+    ``summary.json`` at ``--seeds 50`` and ``--seeds 200``: 150 and 600 runs or pairs, 10 000
+    resamples): scipy draws the same resamples from the same generator, so the intervals agree
+    to the last bit or two (summary.json's endpoints moved by at most 2e-16 of their value,
+    runs.csv not at all: it does not depend on the bootstrap) and their Monte Carlo
+    spread over seeds is the same (endpoint sd 0.25 and 0.11 steps); it is 3 ms (150) to 11 ms
+    (600) slower an interval (~10 against ~8 ms and ~100 against ~90 ms), under 0.2 s of an
+    experiment's minutes.
+    """
     x = np.asarray(values, dtype=float)
-    if len(x) == 0:
-        return [float("nan"), float("nan")]
-    means = x[rng.integers(0, len(x), size=(n, len(x)))].mean(axis=1)
-    lo, hi = np.quantile(means, [0.025, 0.975])
-    return [float(lo), float(hi)]
+    if len(x) < 2:  # scipy needs two values; one is its own interval, none has none
+        v = float(x[0]) if len(x) else float("nan")
+        return [v, v]
+    ci = stats.bootstrap((x,), np.mean, n_resamples=n, confidence_level=0.95,
+                         method="percentile", vectorized=True, rng=rng).confidence_interval
+    return [float(ci.low), float(ci.high)]
 
 
 def cell_figures(results: Sequence[EpisodeResult], rng: np.random.Generator) -> dict[str, Any]:
@@ -214,6 +222,9 @@ def summarize(world: Map, results: Sequence[EpisodeResult], condition_policy: st
         "ci_method": CI_METHOD,
         "conditions": {c: cell_figures(rs, rng) for c, rs in conds.items()},
         "baselines": {b: cell_figures(rs, rng) for b, rs in bases.items()},
+        # What the agents run are (never_ask under "both" is push only by construction).
+        "descriptions": {a: DESCRIPTIONS[a] for a in (condition_policy, *bases)
+                         if a in DESCRIPTIONS},
     }
     pairs: dict[str, Any] = {}
     for a, b in CONDITION_PAIRS:
