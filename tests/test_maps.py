@@ -18,17 +18,6 @@ from maps import geometry as geo
 from maps.loader import dump_map_yaml, load_map, parse_map, to_yaml_dict
 from maps.model import Map, MapObject, Room, content_digest
 
-
-@pytest.fixture(scope="module")
-def mapa() -> Map:
-    return load_map(bundled_map_path("mapA"))
-
-
-@pytest.fixture(scope="module")
-def mapc() -> Map:
-    return load_map(bundled_map_path("mapC"))
-
-
 # --- bundled maps ------------------------------------------------------------------------
 
 
@@ -49,11 +38,11 @@ def test_unknown_bundled_name_lists_the_available_ones() -> None:
         bundled_map_path("mapB")
 
 
-def test_mapa_room_graph_follows_the_original_walls(mapa: Map) -> None:
+def test_mapa_room_graph_follows_the_original_walls(map_a: Map) -> None:
     # Read off the walls by hand: the hallway opens onto every room; a 0.75 m stretch of
     # x = 1 below wall_10 joins study and library; wall_1 + wall_15 close dining|study and
     # wall_7 + wall_13 close kitchen|billiard room.
-    assert mapa.adjacency() == {
+    assert map_a.adjacency() == {
         "study": ("hallway", "library"),
         "hallway": ("study", "library", "billiard room", "dining room", "kitchen"),
         "library": ("study", "hallway"),
@@ -63,15 +52,15 @@ def test_mapa_room_graph_follows_the_original_walls(mapa: Map) -> None:
     }
     kitchen_doors = sorted(
         (min(d.a_xy[0], d.b_xy[0]), max(d.a_xy[0], d.b_xy[0]))
-        for d in mapa.doors_between("hallway", "kitchen")
+        for d in map_a.doors_between("hallway", "kitchen")
     )
     assert kitchen_doors == [(-5.0, -3.75), (0.0, 1.425)]  # either side of wall_4..wall_6
-    (study_library,) = mapa.doors_between("study", "library")
+    (study_library,) = map_a.doors_between("study", "library")
     assert {study_library.a_xy, study_library.b_xy} == {(1.0, -2.5), (1.0, -1.75)}
 
 
-def test_mapc_room_graph(mapc: Map) -> None:
-    assert mapc.adjacency() == {
+def test_mapc_room_graph(map_c: Map) -> None:
+    assert map_c.adjacency() == {
         "study": ("billiard room", "hallway", "conservatory"),
         "billiard room": ("study", "conservatory"),
         "kitchen": ("hallway", "dining room"),
@@ -103,15 +92,15 @@ def test_front_vectors(name: str, obj: str, front: tuple[float, float]) -> None:
     assert o.front_unit_xy == pytest.approx(front, abs=1e-12)
 
 
-def test_fern_faces_the_hallway_with_its_back_to_the_kitchen(mapa: Map) -> None:
-    fern = mapa.object("fern")
+def test_fern_faces_the_hallway_with_its_back_to_the_kitchen(map_a: Map) -> None:
+    fern = map_a.object("fern")
     (cx, cy), (fx, fy) = fern.centroid_xy, fern.front_unit_xy
-    assert mapa.room_at(cx + 0.5 * fx, cy + 0.5 * fy) == "hallway"
-    assert mapa.room_at(cx - 0.5 * fx, cy - 0.5 * fy) == "kitchen"
+    assert map_a.room_at(cx + 0.5 * fx, cy + 0.5 * fy) == "hallway"
+    assert map_a.room_at(cx - 0.5 * fx, cy - 0.5 * fy) == "kitchen"
 
 
-def test_face_halfplanes_order_front_right_behind_left(mapa: Map) -> None:
-    fern = mapa.object("fern")
+def test_face_halfplanes_order_front_right_behind_left(map_a: Map) -> None:
+    fern = map_a.object("fern")
     normals, offsets = fern.face_halfplanes()
     front = np.array(fern.front_unit_xy)
     right = np.array([front[1], -front[0]])  # front rotated by -90 degrees
@@ -141,44 +130,44 @@ def test_room_halfplanes_are_unit_outward() -> None:
     assert room.centroid_xy == pytest.approx((1.0, 0.5)) and room.bounds == (0, 0, 2, 1)
 
 
-def test_wall_segments_cover_the_boundaries_except_the_doors(mapa: Map) -> None:
-    walls = mapa.wall_segments()
+def test_wall_segments_cover_the_boundaries_except_the_doors(map_a: Map) -> None:
+    walls = map_a.wall_segments()
     # Outer 30 m, plus y = -0.5 and y = 1 (10 m each), x = -3.5, x = 1 (2 m each), x = 1.5.
     unique_boundary = 30.0 + 10 + 10 + 2 + 2 + 1.5
-    length = sum(math.dist(*w) for w in walls) + sum(d.width_m for d in mapa.doors)
+    length = sum(math.dist(*w) for w in walls) + sum(d.width_m for d in map_a.doors)
     assert length == pytest.approx(unique_boundary)
-    for d in mapa.doors:
+    for d in map_a.doors:
         assert all(geo.point_segment_distance(d.midpoint_xy, *w) > 1e-6 for w in walls)
 
 
-def test_cop_start_is_the_logged_one(mapa: Map) -> None:
-    p = mapa.cop_start
-    assert mapa.room_at(p.x_m, p.y_m) == "hallway"
+def test_cop_start_is_the_logged_one(map_a: Map) -> None:
+    p = map_a.cop_start
+    assert map_a.room_at(p.x_m, p.y_m) == "hallway"
     assert (p.x_m, p.y_m) == pytest.approx((4.33, 0.29)) and p.heading_rad == pytest.approx(math.pi)
 
 
-def test_map_types_are_immutable(mapa: Map) -> None:
+def test_map_types_are_immutable(map_a: Map) -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
-        mapa.rooms[0].name = "x"  # type: ignore[misc]
+        map_a.rooms[0].name = "x"  # type: ignore[misc]
     r = Room("r", [[0, 0], [1, 0], [1, 1]])  # type: ignore[arg-type]
     assert r.polygon_xy == ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0))
 
 
-def test_digest_tracks_content_not_order_or_name(mapa: Map) -> None:
-    data = to_yaml_dict(mapa)
-    assert parse_map(data, "copy").digest == mapa.digest
+def test_digest_tracks_content_not_order_or_name(map_a: Map) -> None:
+    data = to_yaml_dict(map_a)
+    assert parse_map(data, "copy").digest == map_a.digest
     shuffled = copy.deepcopy(data)
     shuffled["rooms"].reverse()
     shuffled["name"] = "renamed"
-    assert parse_map(shuffled, "shuffled").digest == mapa.digest
+    assert parse_map(shuffled, "shuffled").digest == map_a.digest
     moved = copy.deepcopy(data)
     moved["objects"][0]["centroid"][0] += 0.01
-    assert parse_map(moved, "moved").digest != mapa.digest
-    assert content_digest(mapa) == mapa.digest
+    assert parse_map(moved, "moved").digest != map_a.digest
+    assert content_digest(map_a) == map_a.digest
 
 
-def test_yaml_round_trip_is_exact(mapc: Map, tmp_path: Path) -> None:
+def test_yaml_round_trip_is_exact(map_c: Map, tmp_path: Path) -> None:
     out = tmp_path / "m.yaml"
-    out.write_text(dump_map_yaml(mapc, "header"), encoding="utf-8")
-    assert load_map(out) == mapc
+    out.write_text(dump_map_yaml(map_c, "header"), encoding="utf-8")
+    assert load_map(out) == map_c
 
