@@ -259,10 +259,14 @@ def plot_forest(figures: dict[str, Any], path: Path) -> Path:
 
     labels = list(figures["pooled"]["paired"])
     names = list(figures["maps"])
-    fig, axes = plt.subplots(1, len(labels), figsize=(2.6 * len(labels), 0.35 * len(names) + 2),
+    ncols = min(5, len(labels))
+    nrows = -(-len(labels) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, nrows * (0.3 * len(names) + 1.8)),
                              sharey=True, squeeze=False)
     rows = [*names, "pooled"]
-    for ax, label in zip(axes[0], labels, strict=True):
+    for ax in axes.ravel()[len(labels):]:
+        ax.set_visible(False)
+    for ax, label in zip(axes.ravel(), labels, strict=False):
         for i, name in enumerate(rows):
             p = (figures["pooled"]["paired"] if name == "pooled"
                  else figures["maps"][name]["paired"])[label]
@@ -275,7 +279,8 @@ def plot_forest(figures: dict[str, Any], path: Path) -> Path:
         ax.axvline(0.0, color="k", lw=0.5, ls="--")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("steps (a - b)")
-    axes[0][0].set_yticks(range(len(rows)), list(reversed(rows)))
+    for row in axes:
+        row[0].set_yticks(range(len(rows)), list(reversed(rows)))
     fig.suptitle("Paired differences in steps to capture, 95 % CI (green: a faster, red: b)")
     fig.tight_layout()
     return save_figure(fig, path)
