@@ -60,6 +60,10 @@ def solve(
     upper_iterations: Annotated[int, typer.Option(help="PBVI iterations (upper).")] = 300,
     step_m: Annotated[float, typer.Option(help="Cop move per room-policy step [m].")] = (
         DEFAULT_STEP_M),
+    cop_upper: Annotated[bool, typer.Option(
+        "--cop-upper", help="Also solve the cop-aware upper POMDP (for HierarchyParams("
+                            "upper='cop'), an experimental mode no better than the default).")
+    ] = False,
     check: Annotated[bool, typer.Option(
         "--check", help="Only check that the file is current for this map (exit 2 if not).")
     ] = False,
@@ -120,7 +124,7 @@ def solve(
                 world, None, room_params, None, seed=seed, n_beliefs=n_beliefs,
                 max_iterations=iterations, tol=tol, workers=workers,
                 upper_n_beliefs=upper_beliefs, upper_max_iterations=upper_iterations,
-                progress=progress)
+                progress=progress, cop_upper=cop_upper)
         except ValueError as e:
             _fail(console, str(e))
             raise

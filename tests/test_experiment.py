@@ -288,7 +288,8 @@ class _RankedRooms:
         self.calls: list[int] = []
 
     def decide(self, belief, pose, n_questions: int, keep_search=None):
-        from policies.planning.hierarchy import Decision, RankedQuestion
+        from policies.planning.hierarchy import Decision
+        from policies.planning.questions import RankedQuestion
 
         self.calls.append(n_questions)
         rooms = self.world.room_names()

@@ -16,13 +16,9 @@ from maps.model import Map
 from policies.belief.codebook import ReferenceKind, Statement, StatementSource, make_statement
 from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture
-from policies.planning.hierarchy import (
-    Decision,
-    HierarchicalPolicy,
-    HierarchyParams,
-    merge_questions,
-)
+from policies.planning.hierarchy import Decision, HierarchicalPolicy, HierarchyParams
 from policies.planning.policy_store import PolicySet
+from policies.planning.questions import merge_questions
 from policies.planning.room_graph_pomdp import build_upper_pomdp
 from policies.planning.room_paths import room_path
 from policies.planning.solve_map import solve_policies

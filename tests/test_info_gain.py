@@ -278,7 +278,8 @@ class _LikeliestRoom:
 
     def decide(self, belief, pose, n_questions: int, keep_search=None):
         from policies.belief.room_probability import hard_assignment
-        from policies.planning.hierarchy import Decision, RankedQuestion
+        from policies.planning.hierarchy import Decision
+        from policies.planning.questions import RankedQuestion
 
         mass = hard_assignment(belief, self.world)
         rooms = sorted(self.world.room_names(), key=lambda r: -mass[r])

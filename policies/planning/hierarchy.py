@@ -33,18 +33,18 @@ from policies.belief.codebook import Statement, StatementSource, make_statement
 from policies.belief.room_probability import hard_assignment, polygon_mass
 from policies.mixtures.gaussian import FloatArray, GaussianMixture
 from policies.param_checks import check_numbers
+from policies.planning.cop_room_pomdp import CopUpperParams, cop_room_belief, lookahead_from_pose
 from policies.planning.discrete_pomdp import DiscretePOMDP
 from policies.planning.pbvi import AlphaPolicy, lookahead_q
+from policies.planning.questions import RankedQuestion, merge_questions
 from policies.planning.room_graph_pomdp import decode_action
 from policies.planning.room_paths import room_path, trim_passed, waypoints
 from policies.planning.room_policy import RoomPolicy
 from policies.planning.room_pomdp import Move, Question
 
-__all__ = ["Decision", "HierarchicalPolicy", "HierarchyParams", "RankedQuestion",
-           "merge_questions"]
+__all__ = ["Decision", "HierarchicalPolicy", "HierarchyParams"]
 
 Point = tuple[float, float]
-Kind = Literal["room", "object"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,25 +71,25 @@ class HierarchyParams:
     # already looked there or is on its way anyway, and a true "no" about the destination
     # turns it around mid-route; the viewcone answers those rooms for free.
     ask_on_route: bool = False
+    # Which upper policy picks the room: "rooms", the room POMDP (the robber's room only;
+    # the search room may be anywhere), or "cop", the cop-aware POMDP
+    # (policies.planning.cop_room_pomdp: the cop's room in the state, one room hop a
+    # decision, travel time and detection on the way in the model).
+    upper: Literal["rooms", "cop"] = "rooms"
+    # upper="cop": time the first hop of the lookahead from the cop's position, not from its
+    # room's centroid (the model's states know only the room; the cop is rarely at the centre).
+    cop_from_pose: bool = False
 
     def __post_init__(self) -> None:
-        check_numbers(self, skip=("room_belief", "ask_on_route"), positive=("cop_std_m",))
+        check_numbers(self, skip=("room_belief", "ask_on_route", "upper", "cop_from_pose"),
+                      positive=("cop_std_m",))
+        if self.upper not in ("rooms", "cop"):
+            raise ValueError(f"HierarchyParams.upper must be 'rooms' or 'cop', got "
+                             f"{self.upper!r}")
         if self.room_belief not in ("exact", "hard"):
             raise ValueError(
                 f"HierarchyParams.room_belief must be 'exact' or 'hard', got {self.room_belief!r}"
             )
-
-
-@dataclass(frozen=True, slots=True)
-class RankedQuestion:
-    """A question to show the human; ``value`` is the merged score (see merge_questions),
-    ``raw_value`` the value its own policy gave it."""
-
-    statement: Statement  # positive, source PULL: what a "yes" would mean
-    text: str
-    value: float
-    kind: Kind
-    raw_value: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,52 +107,6 @@ class Decision:
     room_belief: tuple[tuple[str, float], ...]
 
 
-def merge_questions(
-    room: list[tuple[Statement, str, float]], obj: list[tuple[Statement, str, float]], n: int,
-    object_room_prob: float = 1.0,
-) -> tuple[RankedQuestion, ...]:
-    """Top ``n`` distinct questions of two lists valued on different scales.
-
-    Upper Q values (discounted room-search rewards) and room-alpha values (discounted
-    co-location rewards) share neither unit nor offset, and each is only meaningful relative
-    to its own alternatives. Each list is therefore mapped to its normalised advantage
-    ``u = (v - v_best) / (v_best - v_worst)`` in [-1, 0] (0 when all are equal): invariant to
-    either policy's scale and offset, 0 for each list's best, -1 for its worst.
-
-    The room policy values its questions as if the robber were in its room. It is there with
-    probability ``p = object_room_prob`` (the room belief of the search room); otherwise every
-    answer to an object question is just "no". So the object questions' advantages are
-    lowered by ``1 - p``. Questions are then sorted by ``u``, and ties go to room questions
-    (the upper level decides first). At ``p = 1`` the two bests come first, as the paper asks
-    one room and one object question per step. With the robber's room in doubt, the room
-    questions go first.
-    """
-    if not 0.0 <= object_room_prob <= 1.0:
-        raise ValueError(f"object_room_prob must be in [0, 1], got {object_room_prob!r}")
-    ranked: list[RankedQuestion] = []
-    lists: tuple[tuple[list[tuple[Statement, str, float]], Kind], ...] = (
-        (room, "room"), (obj, "object"))
-    for items, kind in lists:
-        if not items:
-            continue
-        vals = np.array([v for _, _, v in items])
-        best, spread = float(vals.max()), float(vals.max() - vals.min())
-        shift = 0.0 if kind == "room" else 1.0 - object_room_prob
-        for st, text, v in items:
-            u = ((v - best) / spread if spread > 0 else 0.0) - shift
-            ranked.append(RankedQuestion(st, text, float(u), kind, float(v)))
-    order = sorted(range(len(ranked)), key=lambda i: -ranked[i].value)  # stable: rooms first
-    out: list[RankedQuestion] = []
-    seen: set[Statement] = set()
-    for i in order:
-        if len(out) >= n:
-            break
-        if ranked[i].statement not in seen:
-            seen.add(ranked[i].statement)
-            out.append(ranked[i])
-    return tuple(out)
-
-
 class HierarchicalPolicy:
     """The upper room POMDP policy over the per-room VB-POMDP policies of one map."""
 
@@ -163,7 +117,12 @@ class HierarchicalPolicy:
         upper_policy: AlphaPolicy,
         room_policies: Mapping[str, RoomPolicy],
         params: HierarchyParams | None = None,
+        cop_model: DiscretePOMDP | None = None,
+        cop_policy: AlphaPolicy | None = None,
+        cop_params: CopUpperParams | None = None,
     ) -> None:
+        """``cop_model``/``cop_policy``: the cop-aware upper POMDP and its policy, needed
+        (only) with ``HierarchyParams(upper="cop")``."""
         rooms = world.room_names()
         if tuple(upper_model.state_names) != rooms:
             raise ValueError(f"upper model states {list(upper_model.state_names)} are not the "
@@ -194,6 +153,18 @@ class HierarchicalPolicy:
         self.upper_policy = upper_policy
         self.room_policies = dict(room_policies)
         self.params = params or HierarchyParams()
+        if self.params.upper == "cop":
+            if cop_model is None or cop_policy is None:
+                raise ValueError("HierarchyParams(upper='cop') needs the cop-aware upper model "
+                                 "and policy (re-solve the map: cnr solve)")
+            if cop_model.n_states != n * n + 1 or cop_model.n_actions != n * n or \
+                    cop_policy.alphas.shape[1] != n * n + 1:
+                raise ValueError(f"cop upper model/policy sizes {cop_policy.alphas.shape}, "
+                                 f"{cop_model.n_actions} actions do not fit {n} rooms")
+        self.cop_model = cop_model
+        self.cop_policy = cop_policy
+        self.cop_params = cop_params or CopUpperParams()
+        self._adjacency = world.adjacency()
         self._polys = [np.asarray(r.polygon_xy, dtype=float) for r in world.rooms]
         self._halfplanes = {r.name: r.halfplanes() for r in world.rooms}
 
@@ -289,6 +260,9 @@ class HierarchicalPolicy:
         rooms = self.world.room_names()
         masses = self.room_masses(belief)
         b_room = self.room_belief(belief, masses)
+        if self.params.upper == "cop":
+            return self._decide_cop(belief, cop_xy, cop_room, masses, b_room, n_questions,
+                                    keep_search)
         q = lookahead_q(self.upper_model, self.upper_policy, b_room)
         best = int(np.argmax(q))
         if keep_search is not None and keep_search in rooms:
@@ -307,7 +281,66 @@ class HierarchicalPolicy:
             if r not in on_route
         ]
         room_qs.sort(key=lambda t: -t[2])
+        path_xy, move, obj_qs = self._act(belief, search, cop_room, cop_xy, masses)
+        return Decision(
+            search_room=search, ask_room=ask, cop_room=cop_room, waypoint_xy=path_xy[0],
+            path_xy=path_xy, move=move,
+            questions=merge_questions(room_qs, obj_qs, int(n_questions),
+                                      float(b_room[s])),
+            room_belief=tuple((r, float(p)) for r, p in zip(rooms, b_room, strict=True)),
+        )
 
+    def _decide_cop(
+        self, belief: GaussianMixture, cop_xy: Point, cop_room: str, masses: FloatArray,
+        b_room: FloatArray, n_questions: int, keep_search: str | None,
+    ) -> Decision:
+        """``upper="cop"``: Q over (target, ask) at the belief "cop in its room (certain) x
+        room belief"; the target is the cop's room (search it with the room policy) or a
+        neighbour (drive toward its centroid). Targets that are neither are masked out (the
+        model treats them as the search). Hysteresis as for the room POMDP, on the target."""
+        assert self.cop_model is not None and self.cop_policy is not None
+        rooms = self.world.room_names()
+        n = len(rooms)
+        b = cop_room_belief(rooms, cop_room, b_room)
+        if self.params.cop_from_pose:
+            q = lookahead_from_pose(self.world, self.cop_params, self.cop_model, self.cop_policy,
+                                    cop_room, cop_xy, b_room).reshape(n, n)  # [target, ask]
+        else:
+            q = lookahead_q(self.cop_model, self.cop_policy, b).reshape(n, n)
+        valid = np.array([r == cop_room or r in self._adjacency.get(cop_room, ())
+                          for r in rooms])
+        q = np.where(valid[:, None], q, -np.inf)
+        per_target = q.max(axis=1)
+        t = int(np.argmax(per_target))
+        if keep_search is not None and keep_search in rooms and valid[rooms.index(keep_search)]:
+            k = rooms.index(keep_search)
+            finite = q[valid]
+            spread = float(finite.max() - finite.min())
+            if float(per_target[t] - per_target[k]) <= self.params.switch_margin * spread:
+                t = k
+        target = rooms[t]
+        ask = rooms[int(np.argmax(q[t]))]
+        on_route = () if self.params.ask_on_route else room_path(self.world, cop_room, target)
+        room_qs = [
+            (self._room_statement(r), f"Is the robber inside the {r}?", float(v))
+            for r, v in zip(rooms, q[t], strict=True)
+            if r not in on_route
+        ]
+        room_qs.sort(key=lambda x: -x[2])
+        path_xy, move, obj_qs = self._act(belief, target, cop_room, cop_xy, masses)
+        return Decision(
+            search_room=target, ask_room=ask, cop_room=cop_room, waypoint_xy=path_xy[0],
+            path_xy=path_xy, move=move,
+            questions=merge_questions(room_qs, obj_qs, int(n_questions), float(b_room[t])),
+            room_belief=tuple((r, float(p)) for r, p in zip(rooms, b_room, strict=True)),
+        )
+
+    def _act(
+        self, belief: GaussianMixture, search: str, cop_room: str, cop_xy: Point,
+        masses: FloatArray,
+    ) -> tuple[tuple[Point, ...], Move | None, list[tuple[Statement, str, float]]]:
+        """Drive toward ``search`` (door path to its centroid) or, inside it, the room
+        policy's move and object questions: ``(path_xy, move, object questions)``."""
         obj_qs: list[tuple[Statement, str, float]] = []
         move: Move | None = None
         if cop_room != search:
@@ -327,13 +360,7 @@ class HierarchicalPolicy:
             obj_qs = self._object_questions(policy, values, order)
             step = float(policy.params["room.step_m"])
             path_xy = (self.clip_step(search, cop_xy, move, step),)
-        return Decision(
-            search_room=search, ask_room=ask, cop_room=cop_room, waypoint_xy=path_xy[0],
-            path_xy=path_xy, move=move,
-            questions=merge_questions(room_qs, obj_qs, int(n_questions),
-                                      float(b_room[s])),
-            room_belief=tuple((r, float(p)) for r, p in zip(rooms, b_room, strict=True)),
-        )
+        return path_xy, move, obj_qs
 
     def _room_statement(self, room: str) -> Statement:
         return make_statement(self.world, True, "inside", room, StatementSource.PULL)

@@ -102,6 +102,19 @@ def blind_lower_bound(model: DiscretePOMDP) -> AlphaPolicy:
     return AlphaPolicy(alpha, np.array([a]), model.n_actions)
 
 
+def blind_policy_bound(model: DiscretePOMDP) -> AlphaPolicy:
+    """One alpha per action, ``alpha_a = (I - gamma T_a)^-1 R_a``: the value of repeating ``a``
+    forever (Hauskrecht 2000, the blind policy method). Each is a lower bound on ``V*``, so
+    their upper surface is one too, and much tighter than :func:`blind_lower_bound` when some
+    repeated action ends the problem (a cop that keeps searching one room)."""
+    n = model.n_states
+    eye = np.eye(n)
+    alphas = np.stack([np.linalg.solve(eye - model.discount * model.T[a], model.R[:, a])
+                       for a in range(model.n_actions)])
+    vecs, first = np.unique(alphas, axis=0, return_index=True)
+    return AlphaPolicy(vecs, np.arange(model.n_actions)[first], model.n_actions)
+
+
 def _projections(model: DiscretePOMDP, alphas: FloatArray) -> FloatArray:
     """``G[a,o,n,s] = sum_s' T[a,s,s'] O[a,s',o] alpha_n(s')``."""
     return np.einsum("ast,ato,nt->aons", model.T, model.O, alphas, optimize=True)
@@ -194,8 +207,10 @@ def solve_pbvi(
     progress: Progress | None = None,
     initial_beliefs: ArrayLike | None = None,
     expand_every: int = 10,
+    initial_policy: AlphaPolicy | None = None,
 ) -> AlphaPolicy:
-    """PBVI from the blind lower bound.
+    """PBVI from the blind lower bound (or from ``initial_policy``, which must be a lower
+    bound on ``V*`` for the values to stay one, e.g. :func:`blind_policy_bound`).
 
     Backs up on the belief set each iteration; expands it (``expand_beliefs``) once the values
     settle (max change ``< tol``) or every ``expand_every`` iterations, until it holds
@@ -212,7 +227,7 @@ def solve_pbvi(
     if b.ndim != 2 or b.shape[1] != model.n_states:
         raise ValueError(f"initial_beliefs must be (M, {model.n_states}), got {b.shape}")
     b = b[:n_beliefs]
-    policy = blind_lower_bound(model)
+    policy = blind_lower_bound(model) if initial_policy is None else initial_policy
     full = len(b) >= n_beliefs
     since = 0
     for it in range(1, max_iterations + 1):

@@ -18,13 +18,14 @@ import numpy as np
 
 from maps.model import Map
 from policies.belief.params import FusionParams
+from policies.planning.cop_room_pomdp import CopUpperParams, build_cop_pomdp
 from policies.planning.hierarchy import HierarchicalPolicy, HierarchyParams
 from policies.planning.pbvi import AlphaPolicy
 from policies.planning.room_graph_pomdp import UpperParams, build_upper_pomdp
 from policies.planning.room_policy import RoomPolicy, StalePolicyError
 from policies.planning.room_pomdp import RoomPOMDPParams, params_record
 
-__all__ = ["FORMAT", "PolicySet", "StalePolicyError", "upper_record"]
+__all__ = ["FORMAT", "PolicySet", "StalePolicyError", "cop_record", "upper_record"]
 
 FORMAT = "cnr-policy-set/1"
 
@@ -37,6 +38,11 @@ def _canonical(value: Any) -> Any:
 def upper_record(params: UpperParams) -> dict[str, Any]:
     """Flat record of the upper parameters, keys prefixed ``upper.``."""
     return _canonical({f"upper.{k}": v for k, v in asdict(params).items()})
+
+
+def cop_record(params: CopUpperParams) -> dict[str, Any]:
+    """Flat record of the cop-aware upper parameters, keys prefixed ``cop.``."""
+    return _canonical({f"cop.{k}": v for k, v in asdict(params).items()})
 
 
 def _diff(what: str, stored: Mapping[str, Any], live: Mapping[str, Any]) -> list[str]:
@@ -60,15 +66,29 @@ class PolicySet:
     upper_policy: AlphaPolicy
     room_policies: Mapping[str, RoomPolicy]
     info: dict[str, Any] = field(default_factory=dict)
+    # The cop-aware upper policy (policies.planning.cop_room_pomdp) and what it was solved
+    # for; None in sets solved before it existed (then only HierarchyParams(upper="rooms")).
+    cop_params: CopUpperParams | None = None
+    cop_policy: AlphaPolicy | None = None
 
     def hierarchy(self, world: Map, params: HierarchyParams | None = None) -> HierarchicalPolicy:
-        """The hierarchical policy of this set on ``world`` (the upper model is rebuilt from
-        the stored parameters: it is cheap and deterministic)."""
+        """The hierarchical policy of this set on ``world`` (the upper models are rebuilt from
+        the stored parameters: they are cheap and deterministic)."""
         if world.digest != self.map_digest:
             raise StalePolicyError(f"policy set for map digest {self.map_digest[:12]} used on "
                                    f"map {world.name!r} (digest {world.digest[:12]})")
+        cop_model = None
+        if params is not None and params.upper == "cop":
+            if self.cop_policy is None or self.cop_params is None:
+                raise StalePolicyError(f"policy set for map {world.name!r} has no cop-aware "
+                                       "upper policy (HierarchyParams(upper='cop')); re-solve "
+                                       "it (cnr solve)")
+            cop_model = build_cop_pomdp(world, self.cop_params)
         return HierarchicalPolicy(world, build_upper_pomdp(world, self.upper_params),
-                                  self.upper_policy, self.room_policies, params)
+                                  self.upper_policy, self.room_policies, params,
+                                  cop_model=cop_model,
+                                  cop_policy=self.cop_policy if cop_model else None,
+                                  cop_params=self.cop_params)
 
     def sizes(self) -> dict[str, dict[str, Any]]:
         """Per room: alphas and mixands per alpha (min, mean, max)."""
@@ -92,6 +112,11 @@ class PolicySet:
                       "n_actions": self.upper_policy.n_actions},
             "rooms": {name: p.to_dict() for name, p in self.room_policies.items()},
             "info": _canonical(self.info),
+            **({} if self.cop_policy is None or self.cop_params is None else {
+                "cop_upper": {"params": cop_record(self.cop_params),
+                              "alphas": self.cop_policy.alphas.tolist(),
+                              "actions": self.cop_policy.actions.tolist(),
+                              "n_actions": self.cop_policy.n_actions}}),
         }
 
     @staticmethod
@@ -101,10 +126,12 @@ class PolicySet:
         upper_params: UpperParams | None = None,
         room_params: RoomPOMDPParams | None = None,
         fusion_params: FusionParams | None = None,
+        cop_params: CopUpperParams | None = None,
     ) -> PolicySet:
         """Load a set for ``world`` and the live parameters (defaults when None); raise
         :class:`StalePolicyError` naming every difference (map digest, parameter, missing or
-        extra rooms)."""
+        extra rooms). A set without the cop-aware upper policy (``"cop_upper"``, solved
+        before it existed) loads with ``cop_policy=None``."""
         up = upper_params or UpperParams()
         rp = room_params or RoomPOMDPParams()
         fp = fusion_params or FusionParams()
@@ -119,6 +146,10 @@ class PolicySet:
         room_rec = _canonical(params_record(rp, fp))
         problems += _diff("upper", d["params"]["upper"], upper_record(up))
         problems += _diff("room/fusion", d["params"]["room"], room_rec)
+        cp = cop_params or CopUpperParams()
+        cop = d.get("cop_upper")
+        if cop is not None:
+            problems += _diff("cop upper", cop["params"], cop_record(cp))
         rooms = d["rooms"]
         missing = [r for r in world.room_names() if r not in rooms]
         extra = sorted(set(rooms) - set(world.room_names()))
@@ -140,5 +171,14 @@ class PolicySet:
         if upper.alphas.shape[1] != n or upper.n_actions != n * n:
             raise StalePolicyError(f"upper policy has shape {upper.alphas.shape} and "
                                    f"{upper.n_actions} actions; map {world.name!r} has {n} rooms")
+        cop_policy = None
+        if cop is not None:
+            cop_policy = AlphaPolicy(np.asarray(cop["alphas"], float),
+                                     np.asarray(cop["actions"], np.int64), int(cop["n_actions"]))
+            if cop_policy.alphas.shape[1] != n * n + 1 or cop_policy.n_actions != n * n:
+                raise StalePolicyError(f"cop upper policy has shape {cop_policy.alphas.shape} "
+                                       f"and {cop_policy.n_actions} actions; map {world.name!r} "
+                                       f"has {n} rooms")
         return PolicySet(str(d["map_name"]), str(d["map_digest"]), up, rp, fp, upper,
-                         room_policies, dict(d.get("info", {})))
+                         room_policies, dict(d.get("info", {})),
+                         cp if cop is not None else None, cop_policy)

@@ -20,6 +20,7 @@ import numpy as np
 
 from maps.model import Map
 from policies.belief.params import FusionParams
+from policies.planning.cop_room_pomdp import CopUpperParams, build_cop_pomdp, solve_cop
 from policies.planning.pbvi import solve_pbvi
 from policies.planning.policy_store import PolicySet
 from policies.planning.room_graph_pomdp import UpperParams, build_upper_pomdp
@@ -27,12 +28,14 @@ from policies.planning.room_policy import RoomPolicy
 from policies.planning.room_pomdp import RoomPOMDP, RoomPOMDPParams
 from policies.planning.room_solver import SolveProgress, solve_room
 
-__all__ = ["UPPER_TASK", "Progress", "room_seeds", "solve_policies", "solve_upper"]
+__all__ = ["COP_TASK", "UPPER_TASK", "Progress", "cop_seed", "room_seeds", "solve_cop_upper",
+           "solve_policies", "solve_upper"]
 
 #: progress(task, done, total): task is a room name or UPPER_TASK; done never decreases for a
 #: task, and done == total at the end.
 Progress = Callable[[str, int, int], None]
 UPPER_TASK = "upper"
+COP_TASK = "cop upper"
 # Worker processes report iterations through this queue, set once per process by the pool's
 # initializer (a multiprocessing queue can only be handed over when a process starts).
 _WORKER_QUEUE: Any = None
@@ -41,6 +44,12 @@ _WORKER_QUEUE: Any = None
 def room_seeds(seed: int, n_rooms: int) -> list[np.random.SeedSequence]:
     """One independent seed per room (map order) and a last one for the upper solve."""
     return list(np.random.SeedSequence(seed).spawn(n_rooms + 1))
+
+
+def cop_seed(seed: int, n_rooms: int) -> np.random.SeedSequence:
+    """The cop-aware upper solve's seed: the next child after :func:`room_seeds` (theirs are
+    unchanged by it)."""
+    return np.random.SeedSequence(seed).spawn(n_rooms + 2)[-1]
 
 
 def _set_queue(q: Any) -> None:
@@ -92,6 +101,24 @@ def solve_upper(
     return policy, time.perf_counter() - t0
 
 
+def solve_cop_upper(
+    world: Map, params: CopUpperParams, seed: np.random.SeedSequence, *, n_beliefs: int,
+    max_iterations: int, tol: float, progress: Progress | None = None,
+) -> tuple[Any, float]:
+    """PBVI on the cop-aware room POMDP; returns ``(AlphaPolicy, seconds)``."""
+    model = build_cop_pomdp(world, params)
+    t0 = time.perf_counter()
+
+    def cb(it: int, _change: float) -> None:
+        if progress is not None:
+            progress(COP_TASK, it, max_iterations)
+
+    policy = solve_cop(model, len(world.room_names()), np.random.default_rng(seed),
+                       n_beliefs=n_beliefs, max_iterations=max_iterations, tol=tol,
+                       progress=cb)
+    return policy, time.perf_counter() - t0
+
+
 def solve_policies(
     world: Map,
     upper_params: UpperParams | None = None,
@@ -107,12 +134,19 @@ def solve_policies(
     upper_max_iterations: int = 300,
     upper_tol: float = 1e-3,
     progress: Progress | None = None,
+    cop_params: CopUpperParams | None = None,
+    cop_upper: bool = False,
+    cop_n_beliefs: int = 200,
+    cop_max_iterations: int = 60,
+    cop_tol: float = 1e-2,
 ) -> tuple[PolicySet, dict[str, Any]]:
     """All policies of ``world`` and timing/size statistics.
 
     ``stats``: ``rooms[name] = {seconds, alphas, mixands_per_alpha [min, mean, max],
     iterations, converged}``, ``upper_seconds``, ``upper_alphas``, ``wall_seconds``,
-    ``workers``. Room defaults (80 beliefs, 30 iterations, tol 0.05) are the room solver's.
+    ``workers``, and (``cop_upper``) ``cop_seconds``, ``cop_alphas`` of the cop-aware upper
+    policy, stored beside the upper one. Room defaults (80 beliefs, 30 iterations, tol 0.05)
+    are the room solver's.
     """
     up = upper_params or UpperParams()
     rp = room_params or RoomPOMDPParams()
@@ -133,6 +167,15 @@ def solve_policies(
                                  progress=progress)
     if progress is not None:
         progress(UPPER_TASK, upper_max_iterations, upper_max_iterations)
+    cp = cop_params or CopUpperParams()
+    cop_policy = None
+    cop_s = 0.0
+    if cop_upper:
+        cop_policy, cop_s = solve_cop_upper(world, cp, cop_seed(seed, len(rooms)),
+                                            n_beliefs=cop_n_beliefs,
+                                            max_iterations=cop_max_iterations, tol=cop_tol)
+        # Not reported to ``progress``: its callers know the tasks UPPER_TASK and the rooms
+        # only (a progress bar per task); the cop solve takes about as long as the upper one.
     args = [(world, r, rp, fp, seeds[i], n_beliefs, max_iterations, tol)
             for i, r in enumerate(rooms)]
     results: dict[str, tuple[RoomPolicy, float]] = {}
@@ -146,6 +189,8 @@ def solve_policies(
     room_policies = {r: results[r][0] for r in rooms}
     stats: dict[str, Any] = {"rooms": {}, "upper_seconds": upper_s,
                              "upper_alphas": len(upper.alphas), "workers": workers}
+    if cop_policy is not None:
+        stats.update(cop_seconds=cop_s, cop_alphas=len(cop_policy.alphas))
     for r in rooms:
         pol, secs = results[r]
         m = pol.mixands_per_alpha()
@@ -158,8 +203,12 @@ def solve_policies(
     info = {"seed": seed, "n_beliefs": n_beliefs, "max_iterations": max_iterations, "tol": tol,
             "upper_n_beliefs": upper_n_beliefs, "upper_max_iterations": upper_max_iterations,
             "upper_tol": upper_tol}
+    if cop_upper:
+        info.update(cop_n_beliefs=cop_n_beliefs, cop_max_iterations=cop_max_iterations,
+                    cop_tol=cop_tol)
     policy_set = PolicySet(world.name, world.digest, up, rp, fp, upper, room_policies,
-                           info=info)
+                           info=info, cop_params=cp if cop_upper else None,
+                           cop_policy=cop_policy)
     return policy_set, stats
 
 
