@@ -71,7 +71,9 @@ def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = 
 
 
 def export(
-    session_id: Annotated[str, typer.Argument(help="Session id.")],
+    session_id: Annotated[str, typer.Argument(
+        help="Session id, or the start of one that no other session shares (e.g. the 8 "
+             "characters the panel shows).")],
     fmt: Annotated[str, typer.Option("--format", help="jsonl, csv or parquet.")] = "jsonl",
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("export"),
     db: Annotated[Path | None, typer.Option(help="SQLite file (default CNR_DATA_DIR's).")]
@@ -89,7 +91,8 @@ def export(
         raise typer.BadParameter(f"no database file {path}")
     try:
         with EventStore(path) as store:
-            paths = export_session(store, session_id, fmt, out)  # type: ignore[arg-type]
+            sid = store.resolve_session_id(session_id)
+            paths = export_session(store, sid, fmt, out)  # type: ignore[arg-type]
     except (UnknownSession, StoreError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None

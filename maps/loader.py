@@ -67,6 +67,14 @@ def read_yaml(path: str | os.PathLike[str]) -> tuple[Any, list[MapProblem]]:
     except OSError as e:
         f.add("(file)", f"cannot read: {e.strerror or e}")
         return MISSING, f.problems
+    except UnicodeDecodeError as e:
+        # A binary file, or text in another encoding: say where, as a map problem.
+        f.add("(file)", f"not UTF-8 text: byte 0x{e.object[e.start]:02x} at offset {e.start} "
+                        "(map files are UTF-8 YAML)")
+        return MISSING, f.problems
+    if "\x00" in text:
+        f.add("(file)", "not a text file (it holds NUL bytes)")
+        return MISSING, f.problems
     loader = _StrictLoader(text)
     try:
         data = loader.get_single_data()
@@ -112,7 +120,8 @@ _StrictLoader.add_constructor(
 
 def _parse(data: Any, f: Fields) -> Map:
     if not isinstance(data, dict):
-        f.add(DOCUMENT, f"expected a mapping at the top level, got {type(data).__name__}")
+        got = "an empty file" if data is None else type(data).__name__
+        f.add(DOCUMENT, f"expected a mapping at the top level, got {got}")
         raise MapError(f.problems)
     draft = parse_cnr2(data, f) if is_cnr2(data) else _parse_own(data, f)
     return build_map(draft, f)

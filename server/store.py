@@ -215,6 +215,22 @@ class EventStore:
         with self._tx(write=False) as conn:
             return self._session_row(conn, session_id)
 
+    def resolve_session_id(self, prefix: str) -> str:
+        """The session whose id is ``prefix`` or, failing that, the only one starting with it
+        (the panel shows 8-character ids); ``UnknownSession`` when none does, ``StoreError``
+        naming the candidates when several do."""
+        with self._tx(write=False) as conn:
+            if conn.execute("SELECT 1 FROM sessions WHERE id = ?", (prefix,)).fetchone():
+                return prefix
+            rows = conn.execute("SELECT id FROM sessions WHERE substr(id, 1, ?) = ? ORDER BY id",
+                                (len(prefix), prefix)).fetchall() if prefix else []
+        if not rows:
+            raise UnknownSession(prefix)
+        if len(rows) > 1:
+            raise StoreError(f"session id prefix {prefix!r} is ambiguous: "
+                             + ", ".join(r[0] for r in rows))
+        return str(rows[0][0])
+
     def list_sessions(self) -> list[SessionRecord]:
         """All sessions, oldest first."""
         with self._tx(write=False) as conn:

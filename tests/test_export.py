@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from server.event_payloads import EventKind
 from server.export import FORMATS, ExportError, export_session, read_exported_events
-from server.store import EventStore, NewEvent, UnknownSession
+from server.store import EventStore, NewEvent, StoreError, UnknownSession
 
 ROUNDS = ("jsonl", "csv", "parquet")
 
@@ -164,3 +164,31 @@ def test_export_of_a_running_session_is_a_consistent_snapshot(
     b, eb = read_exported_events(tmp_path / "b")
     assert (a["status"], a["n_events"], len(ea)) == ("running", 1, 1)
     assert (b["n_events"], eb[:1]) == (2, ea)
+
+
+def test_the_command_takes_a_unique_prefix_of_a_session_id(store: EventStore,
+                                                           tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from cnr.cli import app
+
+    sid = fill(store)
+    # Two more sessions whose ids share their first 8 characters with each other.
+    twin_a = store.create_session("mapA", "d" * 64, "both", stamp_s=1.0,
+                                  session_id="abcdef01" + "0" * 24).id
+    twin_b = store.create_session("mapA", "d" * 64, "both", stamp_s=1.0,
+                                  session_id="abcdef01" + "1" * 24).id
+    db = str(store.path)
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["export", sid[:8], "--format", "csv", "--out", str(out),
+                                 "--db", db])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "session.json").read_text())["id"] == sid
+    assert store.resolve_session_id(twin_a) == twin_a  # a whole id is never ambiguous
+    assert store.resolve_session_id("abcdef011") == twin_b
+    with pytest.raises(StoreError, match="'abcdef01' is ambiguous"):
+        store.resolve_session_id("abcdef01")
+    with pytest.raises(UnknownSession):
+        store.resolve_session_id("zz")
+    bad = CliRunner().invoke(app, ["export", "zz", "--db", db, "--out", str(out)])
+    assert bad.exit_code == 2 and "unknown session 'zz'" in bad.output

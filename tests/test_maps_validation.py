@@ -240,3 +240,21 @@ def test_maps_check_command(tmp_path: Path) -> None:
     assert res.exit_code == 1
     assert f"{bad}: objects.desk.centroid: centroid (5, 1) lies outside every room" in res.output
     assert f"{good}: ok" in res.output
+
+
+def test_check_names_binary_latin1_and_empty_files_and_goes_on(tmp_path: Path) -> None:
+    binary, latin, empty, nul = (tmp_path / n for n in ("b.yaml", "l.yaml", "e.yaml", "n.yaml"))
+    binary.write_bytes(b"\x00\x01\xff\xfe")
+    latin.write_bytes("name: café\n".encode("latin-1"))
+    empty.write_bytes(b"")
+    nul.write_bytes(b"\x00\x01abc")
+    files = [binary, latin, empty, nul, bundled_map_path("mapA")]
+    r = CliRunner().invoke(maps_app, ["check", *map(str, files)])
+    assert r.exit_code == 1
+    assert r.exception is None or isinstance(r.exception, SystemExit)  # no traceback
+    out = r.output
+    assert f"{binary}: (file): not UTF-8 text: byte 0xff at offset 2" in out
+    assert f"{latin}: (file): not UTF-8 text: byte 0xe9 at offset 9" in out
+    assert f"{empty}: (document): expected a mapping at the top level, got an empty file" in out
+    assert f"{nul}: (file): not a text file (it holds NUL bytes)" in out
+    assert "mapA: 6 rooms" in out  # the files after the bad ones are still checked
