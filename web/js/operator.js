@@ -130,8 +130,13 @@ class OperatorPage {
   }
 
   async refreshSession() {
+    const asked = performance.now();
     try {
-      this.applySession(await api(sessionPath(this.id)));
+      const s = await api(sessionPath(this.id));
+      // Presence pushed on the WebSocket while this answer was on its way is newer than the
+      // answer's: keep it (a robot lost meanwhile would otherwise show alive again).
+      if (this.robotsPushedAt > asked) delete s.robots;
+      this.applySession(s);
     } catch {
       // shown by the connection chip
     }
@@ -163,7 +168,7 @@ class OperatorPage {
     this.session = s;
     this.status.setSession(s);
     this.applyInputsOpen(s.status);
-    this.robots = s.robots;
+    if (s.robots) this.robots = s.robots;
     const cop = (s.robots || []).find((r) => r.role === "cop" && r.pose);
     if (cop) this.map.setCop(cop.pose);
   }
@@ -203,6 +208,7 @@ class OperatorPage {
       case "belief": this.applyBelief(m); break;
       case "questions": this.questions.set(m.questions); break;
       case "robots": {
+        this.robotsPushedAt = performance.now();
         this.status.setRobots(m.robots);
         const cop = m.robots.find((r) => r.role === "cop" && r.pose);
         if (cop) this.map.setCop(cop.pose);
