@@ -75,7 +75,8 @@ def ensure_policies(world: Map, cache_dir: Path, solve: SolveSettings, workers: 
     try:
         policy = load_policy_set(path, world)
         record = json.loads(record_path.read_text()) if record_path.is_file() else {}
-        if record and all(policy.info.get(k) == v for k, v in _info(solve).items()):
+        # SolveSettings' fields are the keys solve_policies records in the set's info.
+        if record and all(policy.info.get(k) == v for k, v in asdict(solve).items()):
             return path, record
     except (StalePolicyError, PolicyFileError):
         pass
@@ -94,14 +95,6 @@ def ensure_policies(world: Map, cache_dir: Path, solve: SolveSettings, workers: 
     }
     record_path.write_text(json.dumps(record, indent=2) + "\n")
     return path, record
-
-
-def _info(solve: SolveSettings) -> dict[str, Any]:
-    """What ``solve_policies`` records in a policy set's ``info`` for these settings."""
-    return {"seed": solve.seed, "n_beliefs": solve.n_beliefs,
-            "max_iterations": solve.max_iterations, "tol": solve.tol,
-            "upper_n_beliefs": solve.upper_n_beliefs,
-            "upper_max_iterations": solve.upper_max_iterations, "upper_tol": 1e-3}
 
 
 def reliability(samples: Sequence[tuple[float, bool]]) -> dict[str, Any]:
