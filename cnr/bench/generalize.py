@@ -26,7 +26,8 @@ from cnr.experiment.episode import EpisodeResult
 from cnr.experiment.names import BASELINES, CONDITIONS, HIERARCHY
 from cnr.experiment.runner import BOOTSTRAP_SEED, bootstrap_ci, run_experiment
 from maps.model import Map
-from server.policy_file import default_policy_path, load_policy_set, write_policy_set
+from server.policy_file import (default_policy_path, load_policy_set, module_digests,
+                                write_policy_set)
 
 #: The pooled comparisons the issue names, besides "hierarchy:both - <baseline>" for each one.
 CONDITION_PAIRS = (("both", "push_only"), ("both", "pull_only"), ("pull_only", "no_human"),
@@ -35,6 +36,8 @@ CONDITION_PAIRS = (("both", "push_only"), ("both", "pull_only"), ("pull_only", "
 #: count toward the largest gap.
 RELIABILITY_BINS = np.linspace(0.0, 1.0, 11)
 MIN_BIN_SAMPLES = 100
+#: The entry points of one experiment run, for :func:`experiment_code_digest`.
+EXPERIMENT_ROOTS = ("cnr.experiment.runner", "cnr.experiment.agents")
 
 Progress = Callable[[str, int, int], None]
 
@@ -149,6 +152,12 @@ def _paired(d: Sequence[int], rng: np.random.Generator) -> dict[str, Any]:
             "ci95": bootstrap_ci(d, rng), "pairs": len(d)}
 
 
+def experiment_code_digest() -> dict[str, str]:
+    """Digests of every module a run executes (simulator, agents, hierarchy, fusion): a
+    decision-code change makes a map's saved results stale even when its policy is not."""
+    return module_digests(EXPERIMENT_ROOTS, packages=("cnr", "policies", "maps", "robot_agent"))
+
+
 def run_map(world: Map, settings: GeneralizeSettings, out_dir: Path, cache_dir: Path,
             progress: Progress | None = None) -> dict[str, Any]:
     """Solve (or reuse) and run one map; its figures (also in ``out_dir/<map>/map.json``)."""
@@ -162,7 +171,8 @@ def run_map(world: Map, settings: GeneralizeSettings, out_dir: Path, cache_dir: 
     # workers are left out: results do not depend on them.
     same = {k: v for k, v in asdict(settings).items() if k != "workers"}
     key = json.loads(json.dumps({"settings": same, "map_digest": world.digest,
-                                 "policy": solve_record.get("rooms", {})}))
+                                 "policy": solve_record.get("rooms", {}),
+                                 "code": experiment_code_digest()}))
     folder = out_dir / world.name
     done = folder / "map.json"
     if done.is_file():
