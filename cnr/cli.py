@@ -20,6 +20,7 @@ from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
 
 app = typer.Typer(
+    rich_markup_mode=None,
     help="Collaborative human-robot target search (cops and robbers).",
     no_args_is_help=True,
     add_completion=False,
