@@ -70,8 +70,9 @@ def solve(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Solve every room policy and the upper policy of a map, and write them to one file."""
-    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
 
+    from cnr.progress import progress_bar
     from maps import resolve_map_path
     from maps.loader import MapError, load_map
     from policies.planning.policy_store import StalePolicyError
@@ -109,9 +110,9 @@ def solve(
                           "rooms)")
         return
 
-    with Progress(TextColumn("{task.description:>16}"), BarColumn(),
-                  TextColumn("{task.completed}/{task.total} it"), TimeElapsedColumn(),
-                  console=console, transient=as_json) as bar:
+    with progress_bar(TextColumn("{task.description:>16}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} it"), TimeElapsedColumn(),
+                      console=console, transient=as_json) as bar:
         tasks: dict[str, TaskID] = {UPPER_TASK: bar.add_task("upper", total=upper_iterations)}
         for r in world.room_names():
             tasks[r] = bar.add_task(r, total=iterations)

@@ -255,6 +255,8 @@ def test_cli_runs_and_rejects_bad_input(map_a, tmp_path):
     assert bad.exit_code == 2 and "seeds must be a positive integer" in bad.output
     ok = CliRunner().invoke(app, [*base, "--seeds", "1", "--start-rooms", "kitchen"])
     assert ok.exit_code == 0, ok.output
+    # Not a terminal: progress as plain lines, not a bar that draws nothing.
+    assert "runs: 2/2 (100 %)" in ok.output, ok.output
     assert (tmp_path / "cli" / "summary.json").exists()
     rooms = far_rooms(map_a)
     cop_room = map_a.room_at(map_a.cop_start.x_m, map_a.cop_start.y_m)

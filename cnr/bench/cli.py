@@ -12,6 +12,7 @@ import typer
 from rich.console import Console
 from rich.progress import Progress
 
+from cnr.progress import progress_bar
 from cnr.tables import results_table
 
 T = TypeVar("T")
@@ -38,7 +39,8 @@ def bench_fusion(
 
 def _with_progress(label: str, as_json: bool, run: Callable[[ProgressFn], T]) -> T:
     """``run(progress)`` under a progress bar on stderr (gone when done with ``--json``)."""
-    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+    with progress_bar(*Progress.get_default_columns(), console=Console(stderr=True),
+                      transient=as_json) as bar:
         task = bar.add_task(label, total=None)
         return run(lambda done, total: bar.update(task, completed=done, total=total))
 
@@ -278,7 +280,8 @@ def bench_solve_scaling_cmd(
 
     world = load_map(bundled_map_path("mapA"))
     settings = deployed_settings() if deployed else {}
-    with Progress(console=Console(stderr=True), transient=as_json) as bar:
+    with progress_bar(*Progress.get_default_columns(), console=Console(stderr=True),
+                      transient=as_json) as bar:
         tasks: dict[str, Any] = {}
 
         def progress(name: str, done: int, total: int) -> None:

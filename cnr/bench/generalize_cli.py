@@ -57,9 +57,10 @@ def generalize(
     """Solve each map of the benchmark family (cached, resumable), run the four conditions
     and every baseline, and report per map and pooled: steps, capture rate, paired
     differences, top-room reliability; writes generalize.json and forest.png."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from cnr.bench.generalize import GeneralizeSettings, plot_forest, run_generalize
+    from cnr.progress import progress_bar
     from server.policy_file import DATA_DIR
 
     worlds = _worlds(maps, quick)
@@ -68,8 +69,8 @@ def generalize(
         max_start_rooms=QUICK_START_ROOMS if quick else FULL_START_ROOMS, workers=workers)
     folder = out or DATA_DIR / ("generalize-quick" if quick else "generalize")
     console = Console(stderr=True)
-    with Progress(TextColumn("{task.description:>18}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=as_json) as bar:
+    with progress_bar(TextColumn("{task.description:>18}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=as_json) as bar:
         tasks: dict[str, Any] = {}
 
         def progress(label: str, done: int, total: int) -> None:

@@ -16,7 +16,6 @@ from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
-    Progress,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
@@ -24,6 +23,7 @@ from rich.progress import (
 from rich.table import Table
 
 from cnr.experiment.names import AGENTS, BASELINES, CONDITIONS, HIERARCHY
+from cnr.progress import progress_bar
 from cnr.tables import results_table
 
 # The experiment itself (numpy, numba, the policies, the simulation) is imported when a command
@@ -100,8 +100,8 @@ def _solve(world: Map, path: Path, workers: int, console: Console) -> None:
     from server.policy_file import write_policy_set
 
     console.print(f"no policy file at {path}: solving the policies of {world.name!r}")
-    with Progress(TextColumn("{task.description:>16}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console) as bar:
+    with progress_bar(TextColumn("{task.description:>16}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console) as bar:
         tasks = {UPPER_TASK: bar.add_task("upper", total=None)}
         for r in world.room_names():
             tasks[r] = bar.add_task(r, total=None)
@@ -183,8 +183,8 @@ def experiment(
         console.print(f"operator: {', '.join(human or []) or 'default'}"
                       + ("; oracle questions (a diagnostic ceiling)" if oracle_questions else ""))
     t0 = time.perf_counter()
-    with Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), console=console) as bar:
+    with progress_bar(TextColumn("runs"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
         task = bar.add_task("runs", total=None)
         try:
             result = run_experiment(
