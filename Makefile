@@ -14,7 +14,7 @@ UV_VENV ?= /tmp/cnr-uv-$(UV_VERSION)
 UV := $(UV_VENV)/bin/uv
 UPGRADE ?=
 
-.PHONY: venv demo test lint bench lock
+.PHONY: venv demo test lint bench lock browser-check
 
 venv: $(VENV)/.installed
 
@@ -41,8 +41,15 @@ lint: venv
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-test: lint
+test: lint browser-check
 	$(BIN)/pytest -q
+
+# The browser tests need Chromium; say so before a 4-minute run rather than fail inside it.
+CHROMIUM ?= $(or $(CNR_CHROMIUM),$(shell command -v chromium),/usr/bin/chromium)
+browser-check:
+	@[ "$(CNR_SKIP_BROWSER)" = 1 ] || [ -x "$(CHROMIUM)" ] || { echo "make test: Chromium not \
+	found at $(CHROMIUM). Install Debian's chromium (sudo apt-get install chromium), set \
+	CNR_CHROMIUM=/path/to/chromium, or CNR_SKIP_BROWSER=1 to skip the browser tests." >&2; exit 1; }
 
 bench: venv
 	$(BIN)/cnr bench fusion

@@ -7,6 +7,7 @@ importing test module when the server, Playwright or Chromium is missing."""
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import threading
 from collections.abc import Iterator
@@ -21,10 +22,15 @@ from test_server_support import free_port, wait_for
 
 app_mod = pytest.importorskip("server.app", reason="server.app not available")
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM = os.environ.get("CNR_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 if not Path(CHROMIUM).exists():
-    pytest.skip("Debian's chromium is not installed (apt-get install chromium)",
-                allow_module_level=True)
+    # A missing browser fails the run (the browser tests are a third of what guards the
+    # panel); skipping them is a choice the developer states.
+    if os.environ.get("CNR_SKIP_BROWSER") == "1":
+        pytest.skip("CNR_SKIP_BROWSER=1: browser tests skipped", allow_module_level=True)
+    pytest.fail(f"Chromium not found at {CHROMIUM}: install Debian's chromium (apt-get install "
+                "chromium), point CNR_CHROMIUM at one, or set CNR_SKIP_BROWSER=1 to skip the "
+                "browser tests", pytrace=False)
 
 import uvicorn  # noqa: E402
 from PIL import Image  # noqa: E402
