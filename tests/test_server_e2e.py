@@ -5,6 +5,7 @@ robot loss and return (liveliness)."""
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,11 @@ def test_session_runs_until_capture(env: tuple[TestClient, zenoh.Session],
     events = c.get(f"/api/sessions/{sid}/events", headers=OP_H).json()
     kinds = [e["kind"] for e in events]
     assert "capture" in kinds and "answer" in kinds and "waypoint" in kinds
+    # Every source is one EXPORT_SCHEMA.md documents (the doc said robot/<id>, human).
+    doc = (Path(__file__).resolve().parents[1] / "server" / "EXPORT_SCHEMA.md").read_text()
+    row = next(line for line in doc.splitlines() if line.startswith("| `source` |"))
+    documented = {s.replace("<id>", "cop1") for s in re.findall(r"`([^`]+)`", row)[1:]}
+    assert {e["source"] for e in events} <= documented, {e["source"] for e in events}
     capture = next(e for e in events if e["kind"] == "capture")["payload"]
     p = robber.sim.pose
     assert math.hypot(capture["x_m"] - p.x_m, capture["y_m"] - p.y_m) < 0.5
