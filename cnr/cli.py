@@ -46,6 +46,21 @@ def _fmt(v: Any) -> str:
     return f"{v:.3f}" if isinstance(v, float) and math.isfinite(v) else str(v)
 
 
+def _print_export_replays(results: list[dict[str, Any]]) -> None:
+    from cnr.tables import results_table
+
+    console = Console(width=None if sys.stdout.isatty() else 120)
+    table = results_table("exported sessions replayed through the fusion",
+                          ("session", "map", "condition", "steps", "statements",
+                           "max gap to logged mean [m]", "top room (p)", "picture"))
+    for r in results:
+        room, p = max(r["final_room_probs"].items(), key=lambda kv: kv[1])
+        table.add_row(str(r["session"])[:8], r["map"], str(r["condition"]), str(r["steps"]),
+                      str(r["statements"]), _fmt(r["max_mean_gap_to_logged_m"]),
+                      f"{room} ({p:.2f})", r.get("plot", ""))
+    console.print(table)
+
+
 @app.command()
 def replay(
     logs: Annotated[
@@ -77,11 +92,14 @@ def replay(
         if len(exports) != len(logs or []):
             raise typer.BadParameter("give either exported sessions or experiment logs, not both")
         try:
-            out = [replay_export(p) for p in exports]
+            out = [replay_export(p, plot_dir) for p in exports]
         except (KeyError, ValueError, OSError) as err:
             typer.echo(f"error: {err}", err=True)
             raise typer.Exit(2) from None
-        typer.echo(json.dumps(out if len(out) > 1 else out[0], indent=2, default=str))
+        if as_json:
+            typer.echo(json.dumps(out if len(out) > 1 else out[0], indent=2, default=str))
+            return
+        _print_export_replays(out)
         return
     from cnr.replay_log import BUNDLED_LOGS
 

@@ -45,10 +45,20 @@ def test_replay_of_an_exported_session(tmp_path: Path, map_a: Map) -> None:
             t += 0.5
         out = tmp_path / "export"
         export_session(store, sid, "jsonl", out)
-    result = CliRunner().invoke(app, ["replay", str(out)])
+    plots = tmp_path / "plots"
+    result = CliRunner().invoke(app, ["replay", str(out), "--json", "--plot-dir", str(plots)])
     assert result.exit_code == 0, result.output
     report = json.loads(result.output)
     assert report["steps"] == 2 and report["statements"] == 2
+    # A picture, not only JSON: the PNG is drawn (not blank) and named in the report.
+    png = Path(report["plot"])
+    assert png.parent == plots and png.is_file()
+    from PIL import Image
+    pixels = np.asarray(Image.open(png).convert("L"))
+    assert pixels.std() > 10
+    # Without --json: a table naming the session and the picture.
+    table = CliRunner().invoke(app, ["replay", str(out), "--plot-dir", str(plots)])
+    assert table.exit_code == 0 and sid[:8] in table.output and "study" in table.output
     # The same inputs through the same deterministic fusion: the logged beliefs exactly.
     assert report["max_mean_gap_to_logged_m"] < 1e-9
     assert report["final_room_probs"]["study"] > 0.5
