@@ -154,3 +154,22 @@ def generate(
 
 if __name__ == "__main__":
     maps_app()
+
+
+@maps_app.command()
+def show(
+    file: Annotated[Path, typer.Argument(help="A map file (or a bundled name: mapA).")],
+    out: Annotated[Path, typer.Option("--out", help="The PNG to write.")] = Path("map.png"),
+) -> None:
+    """Draw a map: rooms, doors, objects with their fronts, camera views, the cop's start."""
+    from cnr.map_picture import draw_map
+    from maps.loader import MapError, load_map
+
+    path = resolve_map_path(file)
+    try:
+        m = load_map(path)
+    except MapError as e:
+        _fail(e.problems)
+        return
+    written, _ = draw_map(m, out)
+    typer.echo(f"wrote {written} ({summary(path, m)})")

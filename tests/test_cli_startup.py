@@ -21,7 +21,8 @@ HEAVY = ("numpy", "scipy", "numba", "matplotlib", "fastapi", "zenoh", "viser", "
 #: Every command's help, and the bare group's.
 HELPS = [
     [], ["replay"], ["solve"], ["experiment"], ["serve"], ["demo"], ["export"], ["robot"],
-    ["camera"], ["maps"], ["maps", "check"], ["maps", "import-cnr2"], ["bench"],
+    ["camera"], ["maps"], ["maps", "check"], ["maps", "import-cnr2"], ["maps", "show"],
+    ["maps", "generate"], ["bench"],
     ["bench", "fusion"], ["bench", "hierarchy"], ["bench", "sim-calibration"],
     ["bench", "pull-ceiling"], ["bench", "pull-accuracy"], ["bench", "solve-scaling"],
     ["bench", "store"], ["bench", "service"],
