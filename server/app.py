@@ -21,6 +21,7 @@ from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.auth import Role, role_of
+from server.checkpoints import CheckpointStore, checkpoint_path
 from server.manager import SessionManager, load_worlds
 from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
@@ -110,6 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cfg.database_path.parent.mkdir(parents=True, exist_ok=True)
         store = EventStore(cfg.database_path)
+        checkpoints = CheckpointStore(checkpoint_path(cfg.database_path),
+                                      every_steps=cfg.checkpoint_steps)
         bridge = ZenohBridge(zenoh_settings, cfg.site)
         scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
@@ -126,7 +129,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 question_refresh_s=cfg.question_refresh_s,
                 default_robot_id=cfg.default_robot_id,
                 policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()),
-                robot_grace_s=cfg.robot_grace_s)
+                robot_grace_s=cfg.robot_grace_s, checkpoints=checkpoints)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
             restored = manager.restore()
@@ -141,6 +144,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for sc in scenes.values():
                 sc.stop()
             bridge.close()
+            checkpoints.close()
             store.close()
 
     app = FastAPI(title="cnr: collaborative human-robot search", version="1",

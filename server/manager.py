@@ -17,6 +17,7 @@ from maps.loader import load_map
 from maps.model import Map
 from policies.belief.observation_models import clipped, viewcone_polygon
 from robot_agent import wire
+from server.checkpoints import CheckpointStore
 from server.event_payloads import Condition
 from server.planner import Planner, make_planner
 from server.sessions import FINAL, InputRefused, LiveSession
@@ -47,8 +48,10 @@ class SessionManager:
     def __init__(self, store: EventStore, bridge: ZenohBridge | None, worlds: dict[str, Map], *,
                  rate_hz: float = 2.0, question_refresh_s: float = 15.0,
                  default_robot_id: str = "cop1", policy_dir: Path | None = None,
-                 scenes: Sequence[Any] = (), robot_grace_s: float = 10.0) -> None:
+                 scenes: Sequence[Any] = (), robot_grace_s: float = 10.0,
+                 checkpoints: CheckpointStore | None = None) -> None:
         self.store, self.bridge, self.worlds = store, bridge, worlds
+        self.checkpoints = checkpoints
         self.robot_grace_s = robot_grace_s
         self._grace_timers: list[threading.Timer] = []
         self.rate_hz, self.question_refresh_s = rate_hz, question_refresh_s
@@ -98,7 +101,8 @@ class SessionManager:
             log.warning("session %s: map %s changed since it was created", rec.id, rec.map_name)
         return LiveSession(rec, world, self.store, self.bridge, self.planner(world),
                            rate_hz=self.rate_hz, question_refresh_s=self.question_refresh_s,
-                           on_belief=self._on_belief if self.scenes else None)
+                           on_belief=self._on_belief if self.scenes else None,
+                           checkpoints=self.checkpoints)
 
     def restore(self) -> int:
         """Rebuild every unfinished session from its events; restart the running ones."""

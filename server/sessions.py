@@ -22,10 +22,11 @@ from policies.belief.filter_step import fusion_step
 from policies.belief.params import FusionParams
 from robot_agent import wire
 from server.belief_view import belief_view
+from server.checkpoints import CheckpointStore, resume
 from server.event_payloads import Condition, EventKind
 from server.hub import Hub
 from server.planner import Plan, Planner
-from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
+from server.session_replay import MAX_OPEN_QUESTIONS
 from server.store import EventStore, NewEvent
 from server.store_schema import SessionRecord, SessionStatus
 from server.zenoh_bridge import ZenohBridge
@@ -48,7 +49,8 @@ class LiveSession:
     def __init__(self, record: SessionRecord, world: Map, store: EventStore,
                  bridge: ZenohBridge | None, planner: Planner, *, rate_hz: float,
                  question_refresh_s: float, params: FusionParams | None = None,
-                 on_belief: Callable[[LiveSession, dict[str, Any]], None] | None = None) -> None:
+                 on_belief: Callable[[LiveSession, dict[str, Any]], None] | None = None,
+                 checkpoints: CheckpointStore | None = None) -> None:
         self.id, self.world, self.store, self.bridge = record.id, world, store, bridge
         self.record, self.status, self.condition = record, record.status, record.condition
         self.robot_id = str(record.params.get("robot_id", "cop1"))
@@ -72,8 +74,14 @@ class LiveSession:
         self.tick_log: deque[tuple[float, float, float, float | None, float | None]] = deque(
             maxlen=4096)
         self.always_publish = False  # benchmarks: send the route every step
-        self.belief, self.log = replay_belief(
-            world, ((e.kind, e.payload, e.seq, e.stamp_s) for e in store.events(self.id)),
+        self.checkpoints = checkpoints
+        # From the newest checkpoint when there is one: a restart replays at most
+        # EVERY_STEPS steps instead of the whole session.
+        last = store.last_seq(self.id)
+        cp = None if checkpoints is None else checkpoints.latest(self.id, world, last)
+        self.belief, self.log = resume(
+            world, cp, ((e.kind, e.payload, e.seq, e.stamp_s)
+                        for e in store.events(self.id, since_seq=0 if cp is None else cp.seq)),
             self.params)
         self._refresh_view(self.store.last_seq(self.id), time.time())
 
@@ -119,6 +127,12 @@ class LiveSession:
             if ev.kind in NOTIFY:
                 self.hub.publish({"type": "event", "seq": seq, "kind": str(ev.kind),
                                   "stamp_s": ev.stamp_s, "payload": dict(ev.payload)})
+        # A step's events are all in (the belief already holds its fusion): a checkpoint
+        # now is the state after seqs[-1], exactly what a replay up to it would give.
+        if (self.checkpoints is not None and seqs
+                and any(ev.kind is EventKind.BELIEF_SUMMARY for ev in events)
+                and self.checkpoints.step_done(self.id)):
+            self.checkpoints.save(self.id, seqs[-1], self.belief, self.log)
         return seqs
 
     def add_detection(self, msg: wire.Detection) -> None:

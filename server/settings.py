@@ -55,6 +55,9 @@ class Settings(BaseSettings):
         description="after a restart, a running session's cop that is not back within this "
         "many seconds is marked lost (the session pauses until it returns)")
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)
+    checkpoint_steps: int = Field(
+        default=200, ge=1, le=100_000,
+        description="policy steps between belief checkpoints: a restart replays at most this many")
     policy_dir: Path | None = Field(default=None,
                                   description="folder holding policies/<map>.policy.json.gz "
                                   "(default data_dir)")

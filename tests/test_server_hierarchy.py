@@ -31,6 +31,7 @@ from server.app import create_app
 from server.planner import FallbackPlanner
 from server.policy_file import default_policy_path, write_policy_set
 from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
+from server.store import EventStore
 
 SITE, ROBOT = "lab", "cop1"  # the server's default site and robot id
 
@@ -153,3 +154,58 @@ def test_live_session_sends_the_solved_hierarchys_plan(tmp_path: Path, map_a: Ma
     assert len(asked) == MAX_OPEN_QUESTIONS  # none open yet: a full list is asked
     assert [(q["text"], q["value"]) for q in asked] == [
         (q.text, q.value) for q in expected.questions]
+
+
+def test_restart_resumes_from_a_checkpoint_to_the_replayed_belief(
+        tmp_path: Path, map_a: Map, policy_set: PolicySet) -> None:
+    # The server with the real planner asks questions in the steps that end in a checkpoint;
+    # after a restart the session's belief and open questions are those of a full replay.
+    from server.checkpoints import CheckpointStore, checkpoint_path, log_state
+
+    write_policy_set(default_policy_path(map_a, tmp_path), policy_set)
+    kx, ky = map_a.room("kitchen").centroid_xy
+    port = free_port()
+    cfg = settings(tmp_path, port, policy_rate_hz=10.0, viser_enabled=False, checkpoint_steps=4)
+    with TestClient(create_app(cfg)) as c, \
+            ZenohSettings.agent_default(f"tcp/127.0.0.1:{port}").open() as zs:
+        cop = CopPeer(zs, (kx, ky, 0.0))
+        try:
+            def cop_known() -> bool:
+                cop.publish_odometry(1.0)
+                return {"id": ROBOT, "role": "cop", "alive": True} in \
+                    c.get("/api/health").json()["robots"]
+
+            wait_for(cop_known, what="the server to see the cop", poll_s=0.1)
+            sid = str(c.post("/api/sessions", json={"map": "mapA", "condition": "both"},
+                             headers=EX_H).json()["id"])
+            assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
+            answered: set[str] = set()
+
+            def enough_steps() -> bool:
+                for q in c.get(f"/api/sessions/{sid}/questions", headers=OP_H).json():
+                    if q["id"] not in answered and len(answered) < 3:
+                        c.post(f"/api/sessions/{sid}/questions/{q['id']}/answer",
+                               headers=OP_H, json={"answer": "no"})
+                        answered.add(q["id"])
+                events = c.get(f"/api/sessions/{sid}/events?limit=5000", headers=OP_H).json()
+                return sum(e["kind"] == "belief_summary" for e in events) >= 14
+            wait_for(enough_steps, timeout_s=60.0, what="14 policy steps", poll_s=0.2)
+            assert c.post(f"/api/sessions/{sid}/stop", headers=EX_H).status_code == 200
+        finally:
+            cop.close()
+    assert answered, "the hierarchy asked nothing: the test would not cover questions"
+    cps = CheckpointStore(checkpoint_path(cfg.database_path))
+    with EventStore(cfg.database_path) as store:
+        cp = cps.latest(sid, map_a, store.last_seq(sid))
+        assert cp is not None and cp.log.questions, "no checkpoint holding questions"
+        events = store.events(sid)
+    cps.close()
+    full, full_log = replay_belief(map_a, ((e.kind, e.payload, e.seq, e.stamp_s) for e in events))
+    with TestClient(create_app(cfg)) as c:
+        restored = c.app.state.manager.get(sid)  # type: ignore[attr-defined]
+        for a, b in ((restored.belief.log_w, full.log_w), (restored.belief.means, full.means),
+                     (restored.belief.covs, full.covs)):
+            np.testing.assert_array_equal(a, b)
+        ours, theirs = log_state(restored.log), log_state(full_log)
+    ours.pop("steps"), theirs.pop("steps")
+    assert ours == theirs
