@@ -25,7 +25,7 @@ HELPS = [
     ["maps", "generate"], ["bench"],
     ["bench", "fusion"], ["bench", "hierarchy"], ["bench", "sim-calibration"],
     ["bench", "pull-ceiling"], ["bench", "pull-accuracy"], ["bench", "solve-scaling"],
-    ["bench", "store"], ["bench", "service"],
+    ["bench", "store"], ["bench", "service"], ["bench", "chaos"], ["bench", "generalize"],
 ]
 
 _PROBE = """

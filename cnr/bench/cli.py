@@ -318,10 +318,11 @@ def bench_service_cmd(
     _emit("cnr bench service", figures, as_json)
 
 
-def _register_generalize() -> None:
-    from cnr.bench.generalize_cli import register
+def _register_subcommands() -> None:
+    from cnr.bench import chaos_cli, generalize_cli
 
-    register(bench_app)
+    generalize_cli.register(bench_app)
+    chaos_cli.register(bench_app)
 
 
-_register_generalize()
+_register_subcommands()

@@ -1,0 +1,55 @@
+"""``cnr bench chaos [--kills N] [--steps N] [--json]``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+
+def chaos(
+    kills: Annotated[int, typer.Option(min=1, help="SIGKILLs of cnr serve.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Policy steps of the restart session.")] = (
+        20_000),
+    work: Annotated[Path | None, typer.Option(help="Scratch folder (default: a temp dir).")] = (
+        None),
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Kill, freeze, flood and spoof the service; print what survived, against the goals."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+
+    from cnr.bench.chaos import GOALS, run_chaos, verdicts
+    from cnr.progress import progress_bar
+    from cnr.tables import results_table
+
+    console = Console(stderr=True)
+    with progress_bar(TextColumn("{task.description:>20}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=as_json) as bar:
+        tasks: dict[str, Any] = {}
+
+        def progress(label: str, done: int, total: int) -> None:
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=total)
+            bar.update(tasks[label], completed=done, total=total)
+
+        figures = run_chaos(kills, steps, work, progress)
+    if as_json:
+        typer.echo(json.dumps(figures, indent=2, default=str))
+        return
+    ok = verdicts(figures)
+    table = results_table("cnr bench chaos", ("figure", "value", "goal", "met"))
+    for key, value in figures.items():
+        if key == "details":
+            continue
+        goal = GOALS.get(key, ("", None))[0]
+        table.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value), goal,
+                      "" if key not in ok else ("yes" if ok[key] else "NO"))
+    Console(width=None if sys.stdout.isatty() else 120).print(table)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("chaos")(chaos)
