@@ -68,6 +68,9 @@ def solve(
         "--check", help="Only check that the file is current for this map (exit 2 if not).")
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    progress_json: Annotated[bool, typer.Option(
+        "--progress-json", help="Progress as JSON lines on stderr ({task, done, total}), for "
+                                "programs that run the solve.")] = False,
 ) -> None:
     """Solve every room policy and the upper policy of a map, and write them to one file."""
     from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
@@ -118,6 +121,10 @@ def solve(
             tasks[r] = bar.add_task(r, total=iterations)
 
         def progress(task: str, done: int, total: int) -> None:
+            if progress_json:
+                sys.stderr.write(json.dumps({"task": task, "done": done, "total": total}) + "\n")
+                sys.stderr.flush()
+                return
             bar.update(tasks[task], completed=done, total=total)
 
         try:

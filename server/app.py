@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import shlex
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -22,10 +23,13 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.auth import Role, role_of
 from server.checkpoints import CheckpointStore, checkpoint_path
-from server.manager import SessionManager, load_worlds
+from server.manager import SessionManager
+from server.map_library import load_library
+from server.planner import load_hierarchical
 from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
 from server.settings import Settings
+from server.solve_jobs import SolveJobs
 from server.store import EventStore
 from server.store_schema import UnknownSession
 from server.zenoh_bridge import ZenohBridge
@@ -116,9 +120,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         bridge = ZenohBridge(zenoh_settings, cfg.site)
         scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
+        solve_jobs: SolveJobs | None = None
         try:
             bridge.start()
-            worlds = load_worlds()
+            library = load_library(cfg.maps_folder)
+            worlds = library.worlds
             if cfg.viser_enabled:
                 scenes = _open_scenes(cfg, worlds)
             for role, attr in _SCENE_STATE.items():
@@ -132,10 +138,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 robot_grace_s=cfg.robot_grace_s, checkpoints=checkpoints)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
+            app.state.maps = library
+            policy_dir = cfg.policy_dir or cfg.data_dir
+
+            def on_solved(world: Any) -> None:
+                planner = load_hierarchical(world, policy_dir)
+                if planner is None:
+                    raise RuntimeError(f"no usable policy for {world.name} in {policy_dir}")
+                manager.set_planner(world, planner)
+
+            app.state.solve_jobs = solve_jobs = SolveJobs(
+                policy_dir, on_solved, tuple(shlex.split(cfg.solve_args)))
             restored = manager.restore()
             log.info("cnr server: %d session(s) restored from %s", restored, cfg.database_path)
             yield
         finally:
+            if solve_jobs is not None:
+                solve_jobs.stop_all()
             if manager is not None:
                 manager.close()
             for attr in _SCENE_STATE.values():
@@ -168,9 +187,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def _value(_: Request, exc: ValueError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=422)
 
-    from server.routers import health, inputs, sessions, ws
+    from server.routers import health, inputs, maps_admin, sessions, ws
 
-    for module in (health, sessions, inputs, ws):
+    # maps_admin first: its /maps/problems must not be taken for a map named "problems".
+    for module in (maps_admin, health, sessions, inputs, ws):
         app.include_router(module.router, prefix="/api")
     app.add_middleware(BodyLimit, max_bytes=cfg.max_body_bytes)
     if cfg.viser_enabled:

@@ -58,6 +58,12 @@ class Settings(BaseSettings):
     checkpoint_steps: int = Field(
         default=200, ge=1, le=100_000,
         description="policy steps between belief checkpoints: a restart replays at most this many")
+    maps_dir: Path | None = Field(
+        default=None, description="folder of the site's own map files, loaded beside the "
+        "bundled ones; uploads go there (default data_dir/maps)")
+    solve_args: str = Field(
+        default="", description="extra `cnr solve` options of background solves, e.g. "
+        "'--beliefs 40' (default: cnr solve's settings)")
     policy_dir: Path | None = Field(default=None,
                                   description="folder holding policies/<map>.policy.json.gz "
                                   "(default data_dir)")
@@ -79,6 +85,10 @@ class Settings(BaseSettings):
         if not math.isfinite(v):
             raise ValueError(f"must be finite, got {v!r}")
         return v
+
+    @property
+    def maps_folder(self) -> Path:
+        return self.maps_dir if self.maps_dir is not None else self.data_dir / "maps"
 
     @property
     def database_path(self) -> Path:
