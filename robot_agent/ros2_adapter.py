@@ -1,0 +1,181 @@
+"""A ROS 2 robot on Zenoh -> a cnr robot: the adapter between its topics and the wire contract.
+
+ROS 2 reaches Zenoh through ``zenoh-bridge-ros2dds``, which carries each DDS topic as CDR on the
+key named like the topic without its leading slash (``/cop1/odom`` -> ``cop1/odom``). The
+adapter subscribes to the robot's topics there, converts them with :mod:`robot_agent.ros2_msgs`
+and republishes them as the native messages on ``cnr/<site>/robot/<id>/...``, holding the
+robot's liveliness token while it runs; each waypoint from the server goes back as a
+``nav_msgs/msg/Path`` and a ``geometry_msgs/msg/PoseStamped`` (Nav2's ``goal_pose``). So the
+server sees an ordinary robot and needs no change.
+
+The adapter gets an open ``zenoh.Session`` (one per process, shared by all adapters of a config
+file): it authenticates like any robot. Zenoh callbacks run on Zenoh's threads; they convert,
+publish and count, and never raise (bad messages are counted by reason in :attr:`stats`).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Self
+
+import zenoh
+
+from robot_agent import ros2_msgs as rm
+from robot_agent import wire
+
+log = logging.getLogger(__name__)
+_BAD_KEY_CHARS = frozenset("*$#?")
+
+
+@dataclass(frozen=True, slots=True)
+class Topics:
+    """ROS topic names, relative to the namespace unless they start with ``/``."""
+
+    odom: str = "odom"
+    goal: str = "goal_pose"
+    path: str = "cnr/path"
+    image: str = "camera/image_raw/compressed"
+    detection: str = "cnr/detection"
+
+
+def bridge_key(namespace: str, topic: str) -> str:
+    """The Zenoh key ``zenoh-bridge-ros2dds`` uses for ``topic`` under ``namespace``."""
+    name = topic if topic.startswith("/") else f"{namespace.rstrip('/')}/{topic}"
+    key = name.strip("/")
+    chunks = key.split("/")
+    if not key or "" in chunks or set(key) & _BAD_KEY_CHARS:
+        raise ValueError(f"topic {topic!r} in namespace {namespace!r} gives key {key!r}: "
+                         f"expected names like /cop1/odom (no empty part, none of * $ # ?)")
+    return key
+
+
+class Ros2Adapter:
+    """One ROS 2 robot <-> cnr robot ``robot_id`` at ``site``; a context manager."""
+
+    def __init__(self, session: zenoh.Session, site: str, robot_id: str, namespace: str = "",
+                 topics: Topics | None = None, frames: rm.Frames | None = None,
+                 confidence: float = rm.DEFAULT_CONFIDENCE, frame_hz: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.session, self.site = session, wire.validate_id(site, "site")
+        self.id = wire.validate_id(robot_id, "robot id")
+        self.namespace = namespace if namespace else f"/{robot_id}"
+        self.topics, self.frames = topics or Topics(), frames or rm.Frames()
+        if not 0.0 <= confidence <= 1.0:
+            raise ValueError(f"confidence must be in [0, 1], got {confidence}")
+        self.confidence, self.frame_hz, self.clock = confidence, frame_hz, clock
+        t = self.topics
+        self.keys = {name: bridge_key(self.namespace, getattr(t, name))
+                     for name in ("odom", "goal", "path", "image", "detection")}
+        self.stats = wire.WireStats()
+        self.forwarded: Counter[str] = Counter()  # odom, detection, frame, goal
+        self._lock = threading.Lock()
+        self._last_odom: wire.Odometry | None = None
+        self._last_frame_t = -float("inf")
+        self._entities: list[Any] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> Self:
+        s, site, rid = self.session, self.site, self.id
+        cc_drop, cc_block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
+        json_enc = zenoh.Encoding(wire.JSON_ENCODING)
+        # Same QoS as the contract: streams drop when congested, events and goals block.
+        self._odom = s.declare_publisher(wire.odom_key(site, rid), encoding=json_enc,
+                                         congestion_control=cc_drop)
+        self._det = s.declare_publisher(wire.detection_key(site, rid), encoding=json_enc,
+                                        congestion_control=cc_block)
+        self._frame = s.declare_publisher(wire.robot_frame_key(site, rid),
+                                          encoding=zenoh.Encoding(wire.FRAME_ENCODING),
+                                          congestion_control=cc_drop)
+        self._goal = s.declare_publisher(self.keys["goal"], congestion_control=cc_block)
+        self._path = s.declare_publisher(self.keys["path"], congestion_control=cc_block)
+        self._entities += [self._odom, self._det, self._frame, self._goal, self._path]
+        for name, handle in (("odom", self._on_odom), ("detection", self._on_detection),
+                             ("image", self._on_image)):
+            self._entities.append(s.declare_subscriber(self.keys[name], self._guard(handle)))
+        self._entities.append(s.declare_subscriber(wire.waypoint_key(site, rid),
+                                                   self._guard(self._on_waypoint)))
+        self._entities.append(s.liveliness().declare_token(
+            wire.liveliness_key(site, "robot", rid)))
+        return self
+
+    def stop(self) -> None:
+        for ent in reversed(self._entities):
+            try:
+                ent.undeclare()
+            except zenoh.ZError:  # already gone with a closed session
+                pass
+        self._entities.clear()
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def describe(self) -> str:
+        with self._lock:
+            forwarded = dict(self.forwarded)
+        return (f"ros2 {self.id} ({self.namespace}): forwarded {forwarded}, "
+                f"rejected {self.stats.rejected}")
+
+    # ------------------------------------------------------------------ callbacks
+    def _guard(self, handle: Callable[[str, bytes], None]) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key = str(sample.key_expr)
+            try:
+                handle(key, sample.payload.to_bytes())
+            except wire.WireError as err:
+                self.stats.reject(err)
+            except Exception as err:  # a Zenoh callback must survive anything a peer sends
+                log.exception("ros2 %s: handling %s failed", self.id, key)
+                self.stats.reject(wire.WireError("internal", f"{key}: {type(err).__name__}"))
+        return on_sample
+
+    def _on_odom(self, key: str, payload: bytes) -> None:
+        odom = rm.odometry_from_cdr(payload, self.id, self.frames, key)
+        with self._lock:
+            self._last_odom = odom
+        self._odom.put(wire.encode(odom))
+        self._count("odom")
+
+    def _on_detection(self, key: str, payload: bytes) -> None:
+        det = rm.detection_from_cdr(payload, self.id, self.frames, self.confidence, key)
+        self._det.put(wire.encode(det))
+        self._count("detection")
+
+    def _on_image(self, key: str, payload: bytes) -> None:
+        now = self.clock()
+        with self._lock:
+            # The contract's frames are about 2 Hz: a 30 Hz camera is thinned here, not
+            # decoded and shipped to the server only to be overwritten.
+            if self.frame_hz > 0 and now - self._last_frame_t < 1.0 / self.frame_hz:
+                return
+            pose = self._last_odom
+        frame = rm.frame_from_cdr(payload, self.id, pose, key)
+        with self._lock:
+            self._last_frame_t = now
+        self._frame.put(wire.encode(frame))
+        self._count("frame")
+
+    def _on_waypoint(self, key: str, payload: bytes) -> None:
+        wp = wire.decode(key, payload)
+        if not isinstance(wp, wire.Waypoint):
+            raise wire.WireError("unknown_topic", f"{key}: expected a waypoint")
+        with self._lock:
+            start = self._last_odom
+        # The path first: a navigator that follows it has it before the goal arrives.
+        self._path.put(rm.path_to_cdr(wp, self.frames, start))
+        self._goal.put(rm.goal_to_cdr(wp, self.frames, start))
+        self._count("goal")
+
+    def _count(self, what: str) -> None:
+        self.stats.accept()
+        with self._lock:
+            self.forwarded[what] += 1
