@@ -18,6 +18,7 @@ from cnr.experiment import cli as experiment_cli
 from cnr.experiment import trace_cli
 from cnr.maps_cli import maps_app
 from robot_agent import cli as robot_agent_cli
+from robot_agent import ros2_cli
 
 app = typer.Typer(
     help="Collaborative human-robot target search (cops and robbers).",
@@ -28,6 +29,7 @@ app.add_typer(maps_app, name="maps")
 app.add_typer(bench_app, name="bench")
 serve_cli.register(app)  # serve, demo, export
 robot_agent_cli.register(app)  # robot, camera
+ros2_cli.register(app)  # ros2
 solve_cli.register(app)  # solve
 experiment_cli.register(app)  # experiment
 trace_cli.register(app)  # trace

@@ -16,12 +16,12 @@ import pytest
 #: Libraries (and our own packages built on them) that no ``--help`` may import. (pydantic is
 #: not among them: typer itself imports it to parse a command's options.)
 HEAVY = ("numpy", "scipy", "numba", "matplotlib", "fastapi", "zenoh", "viser", "pyarrow",
-         "uvicorn", "PIL", "yaml", "policies", "server")
+         "uvicorn", "PIL", "yaml", "rosbags", "policies", "server")
 
 #: Every command's help, and the bare group's.
 HELPS = [
     [], ["replay"], ["solve"], ["experiment"], ["serve"], ["demo"], ["export"], ["robot"],
-    ["camera"], ["maps"], ["maps", "check"], ["maps", "import-cnr2"], ["bench"],
+    ["camera"], ["ros2"], ["maps"], ["maps", "check"], ["maps", "import-cnr2"], ["bench"],
     ["bench", "fusion"], ["bench", "hierarchy"], ["bench", "sim-calibration"],
     ["bench", "pull-ceiling"], ["bench", "pull-accuracy"], ["bench", "solve-scaling"],
     ["bench", "store"], ["bench", "service"],
