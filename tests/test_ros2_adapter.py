@@ -171,3 +171,14 @@ def test_nav2_robot_behind_the_bridge_runs_to_capture(tmp_path: Path, map_a: Map
                    for w in logged)
     odom = [e["payload"] for e in events if e["kind"] == "odometry"]
     assert odom and all(o["robot_id"] == "cop1" for o in odom)
+
+
+@pytest.mark.slow
+def test_bench_service_reports_the_adapter_latency_beside_the_native_one() -> None:
+    from cnr.bench.service import run
+
+    out = run(1, 3.0)
+    native, ros2 = out["odom_to_waypoint"], out["ros2_odom_to_goal"]
+    assert native["n"] > 0 and ros2["n"] > 0, out
+    # Under a second even on a loaded 2-core machine: the step runs at 2 Hz.
+    assert 0.0 < ros2["p50_ms"] <= ros2["p99_ms"] < 1000.0

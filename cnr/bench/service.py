@@ -1,5 +1,6 @@
-"""Service benchmark: odometry in -> waypoint out through Zenoh (1 and N sessions), whether the
-policy loop holds its rate, and human answer (REST) -> fused belief on the WebSocket.
+"""Service benchmark: odometry in -> waypoint out through Zenoh (1 and N sessions), the same
+through the ROS 2 adapter (one more session, ``cnr/bench/service_ros2.py``), whether the policy
+loop holds its rate, and human answer (REST) -> fused belief on the WebSocket.
 
 Run: ``cnr bench service [--json]``. Everything is real:
 one server (TestClient over the ASGI app, real SQLite file, real Zenoh peer on loopback), and
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from cnr.bench.service_ros2 import ROBOT_ID, Ros2BenchRobot
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
 
@@ -94,10 +96,17 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
                 live.always_publish = True
                 sessions.append(live)
                 c.post(f"/api/sessions/{sid}/start", headers=hx)
+            ros = Ros2BenchRobot(f"tcp/127.0.0.1:{zport}", _port(), (4.0, 0.3))
+            ros_sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both",
+                                                    "robot_id": ROBOT_ID}, headers=hx).json()["id"]
+            ros_live = app.state.manager.get(ros_sid)
+            ros_live.always_publish = True
+            c.post(f"/api/sessions/{ros_sid}/start", headers=hx)
             answer_lat = _answers(c, sessions[0].id, seconds)
             for r in robots:
                 r.close()
-            for s in sessions:
+            ros.close()
+            for s in [*sessions, ros_live]:
                 s.stop_loop()
     odom_to_wp, processing, starts, lateness = [], [], [], []
     for s, r in zip(sessions, robots, strict=True):
@@ -116,6 +125,8 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
     return {
         "sessions": n_sessions, "seconds": seconds, "rate_hz": rate_hz,
         "odom_to_waypoint": _pct(odom_to_wp),
+        # One more session, its robot a ROS 2 robot behind the adapter (CDR both ways).
+        "ros2_odom_to_goal": _pct(ros.latencies(ros_live.tick_log)),
         "step_start_to_waypoint": _pct(processing),
         "achieved_rate_hz": float(1.0 / gaps.mean()) if len(gaps) else 0.0,
         "step_lateness": _pct(lateness),
