@@ -45,5 +45,27 @@ services:
     command: ["cnr", "camera", "--map", "mapA", "--zenoh-mode", "client",
               "--connect", "tcp/zenohd:7447"]
 
+  # ROS 2 robots (robot_agent/README.md, "ROS 2 robots"): zenoh-bridge-ros2dds carries a Nav2
+  # robot's DDS topics onto Zenoh keys (/odom -> cop2/odom with --namespace /cop2) and `cnr ros2`
+  # maps them to the cnr contract. The bridge usually runs on the robot itself; here it runs
+  # on the router's host, on the host network so it sees the DDS traffic of a robot on that
+  # LAN. Set ROS_DOMAIN_ID to the robot's. Its Zenoh version matches the router's.
+  ros2-bridge:
+    image: eclipse/zenoh-bridge-ros2dds:1.10.2
+    restart: unless-stopped
+    network_mode: host
+    environment:
+      ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    command: ["--mode", "client", "--connect", "tcp/127.0.0.1:7447", "--no-multicast-scouting",
+              "--namespace", "/cop2",
+              "--pub-max-frequency", ".*/camera/image_raw/compressed=2"]
+    depends_on:
+      - zenohd
+
+  ros2-adapter:
+    <<: *cnr-image
+    command: ["cnr", "ros2", "--id", "cop2", "--namespace", "/cop2",
+              "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
+
 volumes:
   cnr-data:
