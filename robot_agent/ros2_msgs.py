@@ -5,8 +5,8 @@ neither running nor testing needs a ROS installation. Everything here is pure: b
 :mod:`robot_agent.wire` models out, and back. Bad input raises :class:`wire.WireError` with a
 reason the adapter counts:
 
-- ``bad_cdr``: not CDR, or truncated; ``wrong_type``: decodes with bytes left over (another
-  message type on this topic; a longer type shows as ``bad_cdr``);
+- ``bad_cdr``: not CDR, or too short (truncated, or a smaller message type on this topic);
+  ``wrong_type``: decodes with bytes left over (a larger message type on this topic);
 - ``non_finite``: NaN or infinity in a field used; ``bad_quaternion``: zero-length orientation;
 - ``bad_frame_id``: ``header.frame_id`` is neither the map frame nor the odometry frame;
 - ``bad_image``: a ``CompressedImage`` that is not a JPEG.
