@@ -182,3 +182,22 @@ def test_bench_service_reports_the_adapter_latency_beside_the_native_one() -> No
     assert native["n"] > 0 and ros2["n"] > 0, out
     # Under a second even on a loaded 2-core machine: the step runs at 2 Hz.
     assert 0.0 < ros2["p50_ms"] <= ros2["p99_ms"] < 1000.0
+
+
+def test_camera_frames_are_thinned_to_frame_hz(pair: tuple[zenoh.Session,
+                                                         zenoh.Session]) -> None:
+    a, r = pair
+    inbox = Inbox(a)
+    now = [100.0]
+    with Ros2Adapter(a, "lab", "cop1", "/cop1", frame_hz=2.0, clock=lambda: now[0]) as ad:
+        wait_for(lambda: "cnr/lab/robot/cop1/alive" in inbox.alive, what="liveliness token")
+        image = fake.cdr(fake.image(1.0, fake.jpeg()))
+        for _ in range(3):  # a 30 Hz camera: within half a second, one frame goes on
+            r.put("cop1/camera/image_raw/compressed", image)
+        r.put("cop1/odom", fake.cdr(fake.odometry(1.0, 1.0, 2.0, 0.0, 0.0, 0.0)))
+        wait_for(lambda: ad.forwarded["odom"] == 1, what="the odometry after the images")
+        assert ad.forwarded["frame"] == 1
+        now[0] += 0.5
+        r.put("cop1/camera/image_raw/compressed", image)
+        wait_for(lambda: ad.forwarded["frame"] == 2, what="the next frame half a second on")
+    assert len(inbox.of(wire.Frame)) == 2 and ad.stats.rejected == {}

@@ -147,3 +147,11 @@ def test_settings_errors_name_the_field() -> None:
         rm.Frames(goal_frame="base_link")
     with pytest.raises(ValueError, match=r"odom_to_map.yaw_rad"):
         rm.StaticTransform(0.0, 0.0, math.nan)
+
+
+def test_unix_stamps_survive_sec_nanosec_exactly() -> None:
+    # The benchmark and the tests match a goal to its waypoint by stamp_s.
+    rng = np.random.default_rng(0)
+    for t in 1.7e9 + rng.uniform(0.0, 1e8, 20000):
+        assert rm.stamp_s(rm.to_stamp(float(t))) == float(t)
+    assert rm.to_stamp(12.5).sec == 12 and rm.to_stamp(12.5).nanosec == 500_000_000

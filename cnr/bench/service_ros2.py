@@ -50,11 +50,12 @@ class Ros2BenchRobot:
 
     def latencies(self, tick_log: Any) -> list[float]:
         """Goal receive time - odometry stamp, for each goal matched to its policy step."""
-        # The goal's stamp went through ROS' (sec, nanosec): match to the microsecond.
-        by_stamp = {round(t[4], 6): t for t in tick_log if t[4] is not None}
+        # The goal's stamp went through ROS' (sec, nanosec) and back: exact for Unix times, whose
+        # float64 resolution (~0.2 us) is coarser than a nanosecond (tests/test_ros2_msgs.py).
+        by_stamp = {t[4]: t for t in tick_log if t[4] is not None}
         out = []
         for stamp, recv in self.received:
-            t = by_stamp.get(round(stamp, 6))
+            t = by_stamp.get(stamp)
             if t is not None and t[3] is not None:
                 out.append(recv - t[3])
         return out
