@@ -184,8 +184,11 @@ def detection_from_cdr(payload: bytes, robot_id: str, frames: Frames,
     m = decode(payload, POINT_STAMPED, what)
     _finite(what, **{"point.x": m.point.x, "point.y": m.point.y})
     x, y, _ = frames.to_map(m.header.frame_id, m.point.x, m.point.y, 0.0, what)
-    return wire.Detection(robot_id=robot_id, stamp_s=stamp_s(m.header.stamp), target_x_m=x,
-                          target_y_m=y, confidence=confidence)
+    try:
+        return wire.Detection(robot_id=robot_id, stamp_s=stamp_s(m.header.stamp), target_x_m=x,
+                              target_y_m=y, confidence=confidence)
+    except ValueError as err:  # pydantic: e.g. a confidence outside [0, 1]
+        raise WireError("schema", f"{what}: {err}") from None
 
 
 def frame_from_cdr(payload: bytes, robot_id: str, pose: wire.Odometry | None,
