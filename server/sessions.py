@@ -241,7 +241,11 @@ class LiveSession:
                      "asked_s": self.log.asked_s[q]} for q in self.log.open_questions]
 
     def detections(self) -> list[dict[str, Any]]:
+        """Detections waiting for the operator; none once the session is final (captured or
+        stopped), as nothing can be decided then (deciding would be refused with 409)."""
         with self.lock:
+            if self.status in FINAL:
+                return []
             return [{k: d[k] for k in ("seq", "robot_id", "x_m", "y_m", "stamp_s")}
                     for d in list(self.log.pending_detections.values())[-20:]]
 

@@ -7,24 +7,33 @@ import math
 import time
 
 import pytest
-from test_web_support import COP_ID, SITE, Stack, Tab, open_panel
+from test_server_support import wait_for
+from test_web_support import COP_ID, SITE, Stack, Tab, open_panel, screenshot
 
 from robot_agent import wire
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
 
-def test_capture_confirmed(stack: Stack, tab: Tab) -> None:
-    sid = stack.new_session()
-    page = open_panel(stack, tab, sid, defer_captures=False)
-    x_m, y_m = 2.5, -1.5
+def _report(stack: Stack, x_m: float, y_m: float = -1.5) -> None:
     det = wire.Detection(robot_id=COP_ID, stamp_s=time.time(), target_x_m=x_m, target_y_m=y_m,
                          confidence=0.9)
     stack.zenoh.put(wire.detection_key(SITE, COP_ID), wire.encode(det))  # as the robot would
+
+
+def test_capture_confirmed_stays_closed_after_reload(stack: Stack, tab: Tab) -> None:
+    # Issue #16: after a confirmed capture the dialog reopened for an older pending detection
+    # (and on every reload), and confirming that gave a 409.
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid, defer_captures=False)
+    for n, x_m in enumerate((2.5, 2.6), start=1):  # a step logs one detection: one each
+        _report(stack, x_m)
+        wait_for(lambda n=n: len(stack.api.get(f"/sessions/{sid}/detections").json()) >= n,
+                 10.0, f"{n} pending detection(s)")
     page.wait_for_selector("dialog.capture[open]", timeout=10000)
-    # The simulated cop may report the robber too: the dialog shows the newest pending one.
     seq = int(page.get_attribute("dialog.capture", "data-seq") or -1)
-    shown = {d["seq"]: d for d in stack.api.get(f"/sessions/{sid}/detections").json()}[seq]
+    pending = stack.api.get(f"/sessions/{sid}/detections").json()
+    shown = {d["seq"]: d for d in pending}[seq]
     assert f"({shown['x_m']:.2f} m, {shown['y_m']:.2f} m)" in (
         page.text_content("dialog.capture .what") or "")
     page.click("dialog.capture button[data-decide=confirm]")
@@ -35,6 +44,52 @@ def test_capture_confirmed(stack: Stack, tab: Tab) -> None:
     cap = stack.events(sid, "capture")
     assert len(cap) == 1 and cap[0].payload["detection_seq"] == seq
     assert math.isclose(cap[0].payload["x_m"], shown["x_m"])
+    # Nothing is left to decide on a captured session: the server lists no detection ...
+    assert stack.api.get(f"/sessions/{sid}/detections").json() == []
+    # ... and the page opens no dialog, even when handed the older ones still undecided.
+    others = [d for d in pending if d["seq"] != seq]
+    assert others, "the test needs a second pending detection"
+    assert page.evaluate("(ds) => { window.cnrPanel.capture.show(ds);"
+                         " return document.querySelector('dialog.capture').open; }",
+                         others) is False
+    page.reload()
+    page.wait_for_function("() => window.cnrPanel && window.cnrPanel.detectionsApplied > 0"
+                           " && document.body.dataset.connection === 'connected'", timeout=10000)
+    page.wait_for_selector("[data-status=status][data-value=captured]", timeout=10000)
+    assert page.evaluate("() => document.querySelector('dialog.capture').open") is False
+    tab.check_console()
+
+
+def test_open_dialog_keeps_its_detection_and_is_not_modal(stack: Stack, tab: Tab) -> None:
+    # Detections arrive several a second: the open dialog must not swap its text under the
+    # operator's eyes, and must not block answering the robot's questions.
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid, defer_captures=False)
+    _report(stack, 2.5)
+    page.wait_for_selector("dialog.capture[open]", timeout=10000)
+    seq = page.get_attribute("dialog.capture", "data-seq")
+    text = page.text_content("dialog.capture .what")
+    _report(stack, 3.5, -1.0)
+    page.wait_for_function("() => /newer report/.test("
+                           "document.querySelector('dialog.capture .newer').textContent)",
+                           timeout=10000)
+    assert page.get_attribute("dialog.capture", "data-seq") == seq
+    assert page.text_content("dialog.capture .what") == text
+    assert page.evaluate("() => document.querySelector('dialog.capture').matches(':modal')") \
+        is False
+    # The cop's frame is shown, or the dialog says it waits for it / there is none.
+    page.wait_for_function("() => { const d = document.querySelector('dialog.capture');"
+                           " return !d.querySelector('img').classList.contains('hidden')"
+                           " || /frame/.test(d.querySelector('.frame').textContent); }",
+                           timeout=10000)
+    page.wait_for_selector("ol.questions li", timeout=15000)
+    qid = page.locator("ol.questions li").first.get_attribute("data-qid")
+    page.locator(f'ol.questions li[data-qid="{qid}"] button[data-answer=no]').click()
+    page.wait_for_selector(f'ol.questions li[data-qid="{qid}"]', state="detached",
+                           timeout=10000)
+    assert [e.payload["question_id"] for e in stack.events(sid, "answer")] == [qid]
+    assert page.evaluate("() => document.querySelector('dialog.capture').open") is True
+    screenshot(page, "capture-dialog")
     tab.check_console()
 
 

@@ -173,9 +173,10 @@ def browser_tab(stack: Stack) -> Iterator[Tab]:
 def open_panel(stack: Stack, tab: Tab, sid: str, defer_captures: bool = True) -> Any:
     """Log in with ``?token=`` (as the demo prints) and pick the session on the index page.
 
-    The simulated cop reports the robber whenever it sees it, and the capture dialog is modal:
-    with ``defer_captures`` the panel answers it with Escape ("not now", the detection stays
-    pending and nothing is stored) whenever it would block a step of a test about something else.
+    The simulated cop reports the robber whenever it sees it, and the capture dialog covers a
+    corner of the page: with ``defer_captures`` the panel answers it with Escape ("not now",
+    the detection stays pending and nothing is stored) whenever it would hide a step of a test
+    about something else.
     """
     page = tab.page
     if defer_captures:
@@ -187,6 +188,17 @@ def open_panel(stack: Stack, tab: Tab, sid: str, defer_captures: bool = True) ->
     page.wait_for_function("() => window.cnrPanel && window.cnrPanel.map.heatmap !== null"
                            " && document.body.dataset.connection === 'connected'", timeout=10000)
     return page
+
+
+def screenshot(page: Any, name: str) -> None:
+    """A 1440 x 900 screenshot into ``$CNR_SCREENSHOTS/<name>.png``, only when that is set
+    (for looking at what a change does; the tests never depend on it)."""
+    folder = os.environ.get("CNR_SCREENSHOTS")
+    if not folder:
+        return
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    page.set_viewport_size({"width": 1440, "height": 900})
+    page.screenshot(path=str(Path(folder) / f"{name}.png"))
 
 
 def png(data: bytes) -> np.ndarray:

@@ -67,9 +67,9 @@ class OperatorPage {
       onDecide: (d, ok) => this.decide(d, ok),
       imageBlob: () => this.cams.copFrameBlob(),
     });
+    // The capture dialog is not modal: the question shortcuts work while it is open.
     document.addEventListener("keydown", (ev) => {
-      if (this.capture.open) return;
-      if (this.questions.handleKey(ev)) ev.preventDefault();
+      if (ev.key !== "Escape" && this.questions.handleKey(ev)) ev.preventDefault();
     });
     // The server advertises the authenticated proxy paths of its 3-D scenes (never raw ports).
     if (health && health.viser && health.viser.operator) {
@@ -158,7 +158,9 @@ class OperatorPage {
 
   /** Once stopped or captured the server refuses inputs: say so instead of offering them. */
   applyInputsOpen(status) {
-    if (status !== "stopped" && status !== "captured") return;
+    const final = status === "stopped" || status === "captured";
+    this.capture.setFinal(final);
+    if (!final) return;
     const why = `The session is ${status}.`;
     this.questions.setEnabled(false, why);
     this.composer.setEnabled(false, why);
@@ -186,6 +188,7 @@ class OperatorPage {
   }
 
   applyDetections(list) {
+    this.detectionsApplied = (this.detectionsApplied || 0) + 1;
     this.map.setDetections(list);
     this.capture.show(list);
   }
