@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from server.event_payloads import Condition
+from server.panel_links import panel_link
 from server.planner import load_hierarchical
 from server.policy_file import default_policy_path
 from server.sessions import FINAL
@@ -155,8 +156,8 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     try:
         with agents(cfg):
             print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
-            print(f"  operator:     {base}/?token={operator}&session={session.id}")
-            print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
+            print(f"  operator:     {panel_link(base, operator, session.id)}")
+            print(f"  experimenter: {panel_link(base, experimenter, session.id, 'experimenter')}")
             if cfg.viser_enabled:
                 print(f"  3-D scene:    {base}/viser/?token={operator}")
                 print(f"  with truth:   {base}/viser-exp/?token={experimenter}")

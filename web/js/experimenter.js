@@ -36,6 +36,8 @@ async function allEvents(id) {
 class ExperimenterPage {
   constructor() {
     this.paths = null;
+    const id = new URL(location.href).searchParams.get("session");
+    this.current = id && /^[A-Za-z0-9_-]{1,64}$/.test(id) ? id : null;
     window.cnrExperimenter = this;
   }
 
@@ -58,6 +60,8 @@ class ExperimenterPage {
     });
     await this.refresh();
     setInterval(() => this.refresh(), 3000);
+    // A link naming a session (the demo prints one): that session's row marked, its plots shown.
+    if (this.current) await this.plots(this.current, { scroll: false });
   }
 
   async create(form) {
@@ -104,7 +108,8 @@ class ExperimenterPage {
         ...["jsonl", "csv", "parquet"].map((f) => `<button type="button" data-act="export-${f}">${f}</button>`),
         `<button type="button" data-act="plots">Plots</button>`,
       ].join(" ");
-      return `<tr data-session="${esc(s.id)}" data-status="${esc(s.status)}"><td title="${esc(s.id)}">${esc(s.id.slice(0, 8))}</td>` +
+      const cur = s.id === this.current ? ' class="current"' : "";
+      return `<tr data-session="${esc(s.id)}" data-status="${esc(s.status)}"${cur}><td title="${esc(s.id)}">${esc(s.id.slice(0, 8))}</td>` +
         `<td>${esc(s.map)}</td><td>${esc(s.condition)}</td><td>${esc(s.status)}</td>` +
         `<td>${esc(new Date(s.created_s * 1000).toLocaleString())}</td><td>${fmtDuration(s.elapsed_s)}</td>` +
         `<td>${robots}</td><td><span class="buttons">${acts}</span></td></tr>`;
@@ -112,7 +117,7 @@ class ExperimenterPage {
   }
 
   /** Belief summary (room probabilities; mean with 2-sigma) and paths, from the event log. */
-  async plots(id) {
+  async plots(id, { scroll = true } = {}) {
     const [session, events] = await Promise.all([api(sessionPath(id)), allEvents(id)]);
     $("#plots-card").classList.remove("hidden");
     $("#plots-id").textContent = `${id.slice(0, 8)} (${session.map}, ${session.condition}, ${session.status})`;
@@ -144,7 +149,7 @@ class ExperimenterPage {
     const dets = events.filter((e) => e.kind === "detection").map((e) => ({ x: e.payload.x_m, y: e.payload.y_m, color: "#d00000" }));
     const caps = events.filter((e) => e.kind === "capture").map((e) => ({ x: e.payload.x_m, y: e.payload.y_m, color: "#1d7a3a", label: "capture" }));
     this.paths.setTrails([{ points: cop, color: "#ff9f1c" }, { points: mean, color: "#555" }], [...dets, ...caps]);
-    $("#plots-card").scrollIntoView({ behavior: "smooth", block: "start" });
+    if (scroll) $("#plots-card").scrollIntoView({ behavior: "smooth", block: "start" });
   }
 }
 

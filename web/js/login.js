@@ -41,10 +41,12 @@ async function login() {
     location.replace(next);
     return;
   }
-  // The demo's printed link names its session: open that panel directly.
-  const session = new URL(location.href).searchParams.get("session");
+  // The demo's printed links name a session and a page (server/panel_links.py): open it.
+  const params = new URL(location.href).searchParams;
+  const session = params.get("session");
   if (session && /^[A-Za-z0-9_-]{1,64}$/.test(session)) {
-    location.replace(`operator.html?session=${encodeURIComponent(session)}`);
+    const page = params.get("page") === "experimenter" ? "experimenter" : "operator";
+    location.replace(`${page}.html?session=${encodeURIComponent(session)}`);
     return;
   }
   try {
