@@ -38,6 +38,10 @@ class RobotOut(BaseModel):
     role: str
     alive: bool
     pose: tuple[float, float, float] | None = None
+    #: A finished session's robot, as its event log last recorded it (not live presence).
+    recorded: bool = False
+    last_seen_s: float | None = None
+    lost_at_end: bool | None = None
 
 
 class SessionOut(BaseModel):

@@ -25,6 +25,7 @@ from server.belief_view import belief_view
 from server.event_payloads import Condition, EventKind
 from server.hub import Hub
 from server.planner import Plan, Planner
+from server.recorded_robots import recorded_robots
 from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
 from server.store import EventStore, NewEvent
 from server.store_schema import SessionRecord, SessionStatus
@@ -68,6 +69,7 @@ class LiveSession:
         self._sent_goal: tuple[float, float] | None = None
         self.view: dict[str, Any] | None = None
         self.view_seq, self.view_stamp_s = 0, record.created_s
+        self._recorded: list[dict[str, Any]] | None = None  # robots of a final session
         # (scheduled, start, end) monotonic [s], odometry stamp used, waypoint stamp sent
         self.tick_log: deque[tuple[float, float, float, float | None, float | None]] = deque(
             maxlen=4096)
@@ -210,6 +212,8 @@ class LiveSession:
             self.on_belief(self, view)
 
     def cop_pose(self) -> tuple[float, float, float] | None:
+        if self.status in FINAL:  # the pose last logged, not the robot's live one
+            return self.log.cop_pose
         agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
         if agent is None or agent.odom is None:
             return self.log.cop_pose
@@ -229,6 +233,10 @@ class LiveSession:
         self.hub.publish({"type": "belief", **self.belief_message()})
 
     def robots(self) -> list[dict[str, Any]]:
+        if self.status in FINAL:  # as recorded: its robot may serve another session now
+            if self._recorded is None:
+                self._recorded = recorded_robots(self.store, self.id, self.robot_id)
+            return self._recorded
         agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
         return [{"id": self.robot_id, "role": "cop", "alive": bool(agent and agent.alive),
                  "pose": self.cop_pose()}]

@@ -4,7 +4,8 @@ prints open their pages, and a finished session shows what was recorded, not liv
 from __future__ import annotations
 
 import pytest
-from test_web_support import EXP, OP, Stack, Tab, screenshot
+from test_server_support import wait_for
+from test_web_support import EXP, OP, Stack, Tab, open_panel, screenshot
 
 from server.panel_links import panel_link
 
@@ -30,3 +31,34 @@ def test_demo_links_open_their_pages(stack: Stack, tab: Tab) -> None:
 def test_panel_link_names_a_known_page() -> None:
     with pytest.raises(ValueError, match="page"):
         panel_link("http://x", "t", "s", "admin")
+
+
+def test_finished_session_shows_recorded_robots_not_live_ones(stack: Stack, tab: Tab) -> None:
+    # Issue #16: a finished session's panel and API still showed the live cop and cameras,
+    # and two sessions both showed cop1 in green while it served only one.
+    sid = stack.new_session()
+    wait_for(lambda: stack.events(sid, "odometry"), 10.0, "an odometry event")
+    assert stack.api.post(f"/sessions/{sid}/stop").status_code == 200
+    last = stack.events(sid, "odometry")[-1]
+    other = stack.new_session()  # the live cop now serves this one
+    wait_for(lambda: stack.events(other, "odometry"), 10.0, "the other session's odometry")
+    (robot,) = stack.api.get(f"/sessions/{sid}").json()["robots"]
+    assert robot["recorded"] is True and robot["alive"] is False
+    assert robot["pose"] == [last.payload["x_m"], last.payload["y_m"],
+                             last.payload["heading_rad"]]
+    assert robot["last_seen_s"] == last.stamp_s and robot["lost_at_end"] is False
+    (live,) = stack.api.get(f"/sessions/{other}").json()["robots"]
+    assert live["alive"] is True and live["recorded"] is False
+    assert stack.api.get(f"/sessions/{sid}/belief").json()["cop"] == robot["pose"]
+    assert all(c["stamp_s"] is None for c in stack.api.get(f"/sessions/{sid}/cameras").json())
+    r = stack.api.get(f"/sessions/{sid}/cameras/cop:cop1/frame.jpg")
+    assert r.status_code == 404 and "none are recorded" in r.json()["detail"]
+
+    page = open_panel(stack, tab, sid)
+    page.wait_for_selector('[data-status=robots] [data-robot=cop1][data-recorded=true]',
+                           timeout=10000)
+    assert page.locator("[data-status=robots] .chip.ok").count() == 0
+    page.wait_for_selector("#cams [data-cams=finished]", timeout=10000)
+    assert page.locator("#cams figure.cam").count() == 0
+    screenshot(page, "finished-session")
+    tab.check_console()

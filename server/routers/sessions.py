@@ -17,7 +17,7 @@ from server.event_payloads import Condition
 from server.export import FORMATS, ExportFormat, export_session
 from server.routers.deps import Manager, Session
 from server.schemas import BeliefOut, CameraOut, SessionCreate, SessionOut
-from server.sessions import LiveSession
+from server.sessions import FINAL, LiveSession
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 
@@ -90,7 +90,8 @@ def export(session: Session, _: Experimenter,
 
 @router.get("/{session_id}/cameras", response_model=list[CameraOut])
 def cameras(session: Session, _: User) -> list[dict[str, Any]]:
-    bridge = session.bridge
+    # Frames are live only (none are stored): a finished session has none to show.
+    bridge = None if session.status in FINAL else session.bridge
     out = []
     ids: list[tuple[str, str, str | None]] = [
         (f"cop:{session.robot_id}", f"{session.robot_id} forward camera", None)]
@@ -104,6 +105,9 @@ def cameras(session: Session, _: User) -> list[dict[str, Any]]:
 
 @router.get("/{session_id}/cameras/{cam_id}/frame.jpg")
 def camera_frame(session: Session, cam_id: str, _: User) -> Response:
+    if session.status in FINAL:
+        raise HTTPException(404, f"session {session.id} is {session.status.value}: camera "
+                                 "frames are live only, none are recorded")
     entry = None if session.bridge is None else session.bridge.frame(cam_id)
     if entry is None:
         raise HTTPException(404, f"no frame from camera {cam_id!r} yet")

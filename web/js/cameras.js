@@ -25,6 +25,17 @@ export class CameraGrid {
     this.timers = [];
   }
 
+  /** A finished session: no live frames belong to it (none are recorded), so show none. */
+  finish(status) {
+    if (this.finished) return;
+    this.finished = true;
+    this.stop();
+    for (const t of this.tiles.values()) if (t.url) URL.revokeObjectURL(t.url);
+    this.tiles.clear();
+    this.root.innerHTML = `<p class="muted" data-cams="finished">The session is ${esc(status)}: ` +
+      "camera frames are live only and none are recorded.</p>";
+  }
+
   async refreshList() {
     let cams;
     try {
@@ -36,6 +47,7 @@ export class CameraGrid {
   }
 
   setCameras(cams) {
+    if (this.finished) return; // a list asked for before the session ended
     for (const cam of cams) {
       let t = this.tiles.get(cam.id);
       if (!t) {
@@ -73,7 +85,7 @@ export class CameraGrid {
   }
 
   refreshFrames() {
-    if (document.hidden) return;
+    if (document.hidden || this.finished) return;
     for (const [id, t] of this.tiles) {
       // Only cameras that have sent a frame: asking others would only get 404s.
       if (t.cam.stamp_s == null || t.busy) continue;
@@ -91,7 +103,7 @@ export class CameraGrid {
         headers: { Authorization: `Bearer ${getToken()}` },
         cache: "no-store",
       });
-      if (!resp.ok) return;
+      if (!resp.ok || this.finished) return;
       const stamp = Number.parseFloat(resp.headers.get("X-Stamp-S") || "");
       const blob = await resp.blob();
       const url = URL.createObjectURL(blob);

@@ -2,6 +2,7 @@
 import { api, ApiError, esc, fmtDuration, requireToken, sessionPath, showError } from "./api.js";
 import { MapView } from "./mapview.js";
 import { lineChart, PALETTE } from "./plots.js";
+import { robotRecordedText } from "./status.js";
 
 const $ = (sel) => document.querySelector(sel);
 const FINISHED = new Set(["stopped", "captured"]);
@@ -100,7 +101,9 @@ class ExperimenterPage {
     sessions.sort((a, b) => b.created_s - a.created_s);
     $("#sessions").innerHTML = sessions.map((s) => {
       const done = FINISHED.has(s.status);
-      const robots = (s.robots || []).map((r) => `<span class="chip ${r.alive ? "ok" : "bad"}">${esc(r.id)}${r.alive ? "" : " lost"}</span>`).join(" ");
+      const robots = (s.robots || []).map((r) => (r.recorded
+        ? `<span class="chip" title="${esc(robotRecordedText(r))}">${esc(r.id)} (recorded)</span>`
+        : `<span class="chip ${r.alive ? "ok" : "bad"}">${esc(r.id)}${r.alive ? "" : " lost"}</span>`)).join(" ");
       const acts = [
         s.status === "created" ? `<button type="button" data-act="start">Start</button>` : "",
         !done && s.status !== "created" ? `<button type="button" data-act="stop">Stop</button>` : "",

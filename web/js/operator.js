@@ -161,6 +161,7 @@ class OperatorPage {
     const final = status === "stopped" || status === "captured";
     this.capture.setFinal(final);
     if (!final) return;
+    this.cams.finish(status);
     const why = `The session is ${status}.`;
     this.questions.setEnabled(false, why);
     this.composer.setEnabled(false, why);

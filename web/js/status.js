@@ -10,6 +10,13 @@ const CONNECTION = {
 };
 const STATUS_CLASS = { running: "ok", paused: "warn", created: "", stopped: "bad", captured: "ok" };
 
+/** A finished session's robot, as recorded: when it was last seen, and whether it was lost. */
+export function robotRecordedText(r) {
+  const seen = r.last_seen_s == null ? "never seen"
+    : `last seen ${new Date(r.last_seen_s * 1000).toLocaleTimeString()}`;
+  return `as recorded: ${seen}${r.lost_at_end ? ", lost at the end" : ""}`;
+}
+
 export class StatusBar {
   constructor(root) {
     this.root = root;
@@ -44,10 +51,12 @@ export class StatusBar {
   setRobots(robots) {
     this.el.robots.innerHTML = robots
       .map((r) => {
+        const attrs = `data-robot="${esc(r.id)}" data-alive="${r.alive}"`;
+        if (r.recorded) return `<span class="chip" ${attrs} data-recorded="true" ` +
+          `title="${esc(robotRecordedText(r))}">${esc(r.role)} ${esc(r.id)} (recorded)</span>`;
         const cls = r.alive ? "ok" : "bad";
         const word = r.alive ? "" : " lost";
-        return `<span class="chip ${cls}" data-robot="${esc(r.id)}" data-alive="${r.alive}">` +
-          `${esc(r.role)} ${esc(r.id)}${word}</span>`;
+        return `<span class="chip ${cls}" ${attrs}>${esc(r.role)} ${esc(r.id)}${word}</span>`;
       })
       .join(" ");
   }
