@@ -20,12 +20,14 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from policies.planning.solve_map import UPPER_TASK
 from server.event_payloads import Condition
 from server.panel_links import panel_link
 from server.planner import load_hierarchical
 from server.policy_file import default_policy_path
 from server.sessions import FINAL
 from server.settings import Settings, split_csv
+from server.solve_progress import SolveProgress, SolvingFallback, follow
 
 CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
 
@@ -85,7 +87,13 @@ def _solve_in_background(app: Any, settings: Settings,
     if path.is_file():
         return None
     print(f"solving the map A policies into {path} (fallback planner until done)")
-    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)])
+    # Its progress lines go to the API, the panel and (summarised) this console.
+    progress = SolveProgress(world.name, [*world.room_names(), UPPER_TASK])
+    manager.set_planner(world, SolvingFallback(world, progress))
+    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)], stderr=subprocess.PIPE)
+    lines = (b.decode(errors="replace") for b in proc.stderr or ())
+    threading.Thread(target=follow, args=(lines, progress, lambda m: print(m, flush=True)),
+                     name="cnr-demo-solve-progress", daemon=True).start()
 
     def load() -> None:
         code = proc.wait()
@@ -93,8 +101,11 @@ def _solve_in_background(app: Any, settings: Settings,
             return  # stopped with the demo: nothing failed
         planner = load_hierarchical(world, settings.policy_dir or settings.data_dir)
         if code != 0 or planner is None:
+            progress.finish(False, f"cnr solve exited with code {code}" if code else
+                            "the solved policy file could not be loaded")
             print("solving failed: the demo keeps the fallback planner")
             return
+        progress.finish(True)
         manager.set_planner(world, planner)
         print("hierarchical policy loaded")
 

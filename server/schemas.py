@@ -3,7 +3,7 @@ non-finite numbers and type coercions)."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -55,6 +55,8 @@ class SessionOut(BaseModel):
     robots: list[RobotOut]
     elapsed_s: float | None
     planner: str | None = None
+    #: The background solve while the fallback planner drives (server/solve_progress.py).
+    solve: dict[str, Any] | None = None
 
 
 class QuestionOut(BaseModel):

@@ -89,6 +89,11 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
         children = wait_for(lambda: (d if len(d := _descendants(proc.pid)) > len(children)
                                      else None),
                             timeout_s=60.0, what="the solver's worker processes")
+        # Issue #16: the solve's progress on the demo's console (it said nothing until done),
+        # and an experimenter link that opens the experimenter's page.
+        wait_for(lambda: "background solve of mapA: " in (tmp_path / "demo.log").read_text(),
+                 timeout_s=60.0, what="the solve's progress on the demo's console", poll_s=0.2)
+        assert "&page=experimenter" in (tmp_path / "demo.log").read_text()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 0, (tmp_path / "demo.log").read_text()
         wait_for(lambda: not any(_alive(c) for c in children), timeout_s=15.0,

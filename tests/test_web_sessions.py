@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import pytest
 from test_server_support import wait_for
-from test_web_support import EXP, OP, Stack, Tab, open_panel, screenshot
+from test_web_support import EXP, OP, Stack, Tab, open_panel, screenshot, sync_api
 
 from server.panel_links import panel_link
+from server.solve_progress import SolveProgress, SolvingFallback
 
+expect = sync_api.expect  # imported through test_web_support: skipped without Playwright
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
 
@@ -61,4 +63,33 @@ def test_finished_session_shows_recorded_robots_not_live_ones(stack: Stack, tab:
     page.wait_for_selector("#cams [data-cams=finished]", timeout=10000)
     assert page.locator("#cams figure.cam").count() == 0
     screenshot(page, "finished-session")
+    tab.check_console()
+
+
+def test_planner_and_solve_progress_are_shown(stack: Stack, tab: Tab) -> None:
+    # Issue #16: nothing said which planner drives, or how far the background solve is.
+    manager = stack.server.server.config.app.state.manager  # type: ignore[union-attr]
+    world = manager.worlds["mapA"]
+    before = manager.planner(world)
+    progress = SolveProgress("mapA", ["upper", "study"])
+    progress.feed_line("upper: 300/300 (100 %), 11 s\n")
+    progress.feed_line("study: 15/30 (50 %), 20 s\n")
+    manager.set_planner(world, SolvingFallback(world, progress))
+    try:
+        sid = stack.new_session()
+        s = stack.api.get(f"/sessions/{sid}").json()
+        assert s["planner"] == "fallback" and s["solve"]["state"] == "solving"
+        assert s["solve"]["fraction"] == pytest.approx(0.75)
+        page = open_panel(stack, tab, sid)
+        chip = page.locator("[data-status=planner]")
+        expect(chip).to_have_text("fallback · solving 75 %", timeout=10000)
+        assert "1/2 tasks done" in (chip.get_attribute("title") or "")
+        screenshot(page, "planner-solving")
+        progress.finish(False, "cnr solve exited with code 1")
+        expect(chip).to_have_text("fallback (solve failed)", timeout=10000)  # 5 s refresh
+        page.goto(f"/experimenter.html?token={EXP}")
+        expect(page.locator(f'tr[data-session="{sid}"] [data-planner]')).to_have_text(
+            "fallback (solve failed)", timeout=10000)
+    finally:
+        manager.set_planner(world, before)
     tab.check_console()

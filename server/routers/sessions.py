@@ -18,6 +18,7 @@ from server.export import FORMATS, ExportFormat, export_session
 from server.routers.deps import Manager, Session
 from server.schemas import BeliefOut, CameraOut, SessionCreate, SessionOut
 from server.sessions import FINAL, LiveSession
+from server.solve_progress import solve_status
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 
@@ -29,7 +30,7 @@ def session_json(s: LiveSession) -> dict[str, Any]:
         "id": r.id, "map": r.map_name, "condition": r.condition.value, "status": s.status.value,
         "created_s": r.created_s, "started_s": r.started_s, "stopped_s": r.stopped_s,
         "robots": s.robots(), "elapsed_s": None if r.started_s is None else end - r.started_s,
-        "planner": s.planner.name,
+        "planner": s.planner.name, "solve": solve_status(s.planner),
     }
 
 

@@ -2,7 +2,7 @@
 import { api, ApiError, esc, fmtDuration, requireToken, sessionPath, showError } from "./api.js";
 import { MapView } from "./mapview.js";
 import { lineChart, PALETTE } from "./plots.js";
-import { robotRecordedText } from "./status.js";
+import { plannerText, robotRecordedText } from "./status.js";
 
 const $ = (sel) => document.querySelector(sel);
 const FINISHED = new Set(["stopped", "captured"]);
@@ -111,11 +111,13 @@ class ExperimenterPage {
         ...["jsonl", "csv", "parquet"].map((f) => `<button type="button" data-act="export-${f}">${f}</button>`),
         `<button type="button" data-act="plots">Plots</button>`,
       ].join(" ");
+      const [ptext, pcls, ptitle] = plannerText(s);
+      const planner = `<span class="chip ${pcls}" data-planner="${esc(s.planner ?? "")}" title="${esc(ptitle)}">${esc(ptext)}</span>`;
       const cur = s.id === this.current ? ' class="current"' : "";
       return `<tr data-session="${esc(s.id)}" data-status="${esc(s.status)}"${cur}><td title="${esc(s.id)}">${esc(s.id.slice(0, 8))}</td>` +
         `<td>${esc(s.map)}</td><td>${esc(s.condition)}</td><td>${esc(s.status)}</td>` +
         `<td>${esc(new Date(s.created_s * 1000).toLocaleString())}</td><td>${fmtDuration(s.elapsed_s)}</td>` +
-        `<td>${robots}</td><td><span class="buttons">${acts}</span></td></tr>`;
+        `<td>${planner}</td><td>${robots}</td><td><span class="buttons">${acts}</span></td></tr>`;
     }).join("");
   }
 

@@ -17,6 +17,18 @@ export function robotRecordedText(r) {
   return `as recorded: ${seen}${r.lost_at_end ? ", lost at the end" : ""}`;
 }
 
+/** Which planner drives, and how far the background solve is: [text, chip class, title]. */
+export function plannerText(s) {
+  if (!s.planner) return ["unknown", "", ""];
+  if (s.planner === "hierarchical") return ["POMDP policy", "ok", "the solved hierarchical POMDP policy"];
+  const solve = s.solve;
+  if (!solve) return [`${s.planner}`, "warn", "the greedy fallback planner: no solved policy for this map"];
+  if (solve.state === "failed") return [`${s.planner} (solve failed)`, "bad", solve.message || "the background solve failed"];
+  const pct = `${Math.floor(100 * solve.fraction)} %`;
+  return [`${s.planner} · solving ${pct}`, "warn",
+    `the greedy fallback planner until the background solve ends: ${solve.tasks_done}/${solve.tasks} tasks done`];
+}
+
 export class StatusBar {
   constructor(root) {
     this.root = root;
@@ -25,6 +37,7 @@ export class StatusBar {
       status: root.querySelector("[data-status=status]"),
       elapsed: root.querySelector("[data-status=elapsed]"),
       robots: root.querySelector("[data-status=robots]"),
+      planner: root.querySelector("[data-status=planner]"),
       connection: root.querySelector("[data-status=connection]"),
     };
     this.started = null; // {elapsed_s, at_ms} from the last server answer
@@ -37,6 +50,13 @@ export class StatusBar {
     this.setStatus(s.status);
     this.started = s.elapsed_s == null ? null : { elapsed_s: s.elapsed_s, at_ms: performance.now() };
     if (s.robots) this.setRobots(s.robots);
+    if (this.el.planner) {
+      const [text, cls, title] = plannerText(s);
+      this.el.planner.textContent = text;
+      this.el.planner.className = `chip ${cls}`;
+      this.el.planner.title = title;
+      this.el.planner.dataset.value = s.planner ?? "";
+    }
     this.tick();
   }
 
