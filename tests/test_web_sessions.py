@@ -93,3 +93,38 @@ def test_planner_and_solve_progress_are_shown(stack: Stack, tab: Tab) -> None:
     finally:
         manager.set_planner(world, before)
     tab.check_console()
+
+
+@pytest.mark.parametrize("size", [(1440, 900), (1024, 768)])
+def test_plan_view_labels_do_not_overlap(stack: Stack, tab: Tab, size: tuple[int, int]) -> None:
+    # Issue #16: "fern" on "HALLWAY", the filing cabinet over "STUDY", "mars poster" on the
+    # wall. The page reports the boxes it drew the labels in (CSS pixels).
+    sid = stack.new_session()
+    page = open_panel(stack, tab, sid)
+    page.set_viewport_size({"width": size[0], "height": size[1]})
+    page.wait_for_function("(w) => window.cnrPanel.map.labelBoxes"
+                           " && window.cnrPanel.map.canvas.clientWidth < w", arg=size[0],
+                           timeout=10000)
+    page.wait_for_function("() => { const m = window.cnrPanel.map; const n = m.drawCount;"
+                           " return new Promise((r) => requestAnimationFrame(() => r(true)))"
+                           ".then(() => m.labelBoxes.length > 0); }", timeout=10000)
+    got = page.evaluate("() => ({labels: window.cnrPanel.map.labelBoxes,"
+                        " objects: window.cnrPanel.map.objectBoxesCss,"
+                        " rooms: window.cnrPanel.map.map.rooms.length,"
+                        " n_objects: window.cnrPanel.map.map.objects.length})")
+    labels, objects = got["labels"], got["objects"]
+    assert len(labels) == got["rooms"] + got["n_objects"]
+
+    def overlap(a: list[float], b: list[float]) -> float:
+        w = min(a[2], b[2]) - max(a[0], b[0])
+        h = min(a[3], b[3]) - max(a[1], b[1])
+        return w * h if w > 0 and h > 0 else 0.0
+
+    pairs = [(a["text"], b["text"]) for i, a in enumerate(labels) for b in labels[i + 1:]
+             if overlap(a["box"], b["box"]) > 0]
+    assert pairs == [], f"overlapping labels: {pairs}"
+    on_objects = [lab["text"] for lab in labels for o in objects
+                  if overlap(lab["box"], o) > 1.0 and lab["kind"] == "room"]
+    assert on_objects == [], f"room names under objects: {on_objects}"
+    screenshot(page, f"labels-{size[0]}")
+    tab.check_console()

@@ -1,5 +1,6 @@
 // 2-D plan view on a <canvas>: heatmap under the rooms, doors, objects (name, front side),
 // security cameras, belief mean with its 2-sigma ellipse, cop pose with viewcone, planned path.
+import { placeLabels } from "./labels.js";
 
 const MARGIN_PX = 12;
 
@@ -132,6 +133,8 @@ export class MapView {
       ctx.imageSmoothingEnabled = true;
       ctx.drawImage(this.heatmap.img, X(hx0), Y(hy1), (hx1 - hx0) * L.s, (hy1 - hy0) * L.s);
     }
+    this.pendingLabels = [];
+    this.objectBoxes = [];
     this.drawRooms(ctx, X, Y, px);
     this.drawCameras(ctx, X, Y, px, L.s);
     this.drawObjects(ctx, X, Y, px, L.s);
@@ -139,6 +142,7 @@ export class MapView {
     this.drawTrails(ctx, X, Y, px);
     this.drawCop(ctx, X, Y, px, L.s);
     this.drawDetections(ctx, X, Y, px);
+    this.drawLabels(ctx, px);
     this.drawCount += 1;
   }
 
@@ -160,23 +164,62 @@ export class MapView {
       ctx.lineTo(X(d.b[0]), Y(d.b[1]));
       ctx.stroke();
     }
-    ctx.font = `${12 * px}px system-ui, sans-serif`;
-    ctx.textAlign = "center";
-    ctx.textBaseline = "middle";
+    // Room names: along the room's top or bottom edge, inside it, wherever they are free.
+    this.roomBoxes = new Map();
     for (const room of this.map.rooms) {
-      const xs = room.polygon.map((p) => p[0]);
-      const ys = room.polygon.map((p) => p[1]);
-      const cx = (Math.min(...xs) + Math.max(...xs)) / 2;
-      const cy = Math.max(...ys);
-      this.label(ctx, room.name.toUpperCase(), X(cx), Y(cy) + 10 * px, "#1d2330", px);
+      const xs = room.polygon.map((p) => X(p[0]));
+      const ys = room.polygon.map((p) => Y(p[1]));
+      const area = [Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys)];
+      this.roomBoxes.set(room.name, area);
+      const size = 12 * px;
+      const w = this.textWidth(ctx, room.name.toUpperCase(), size) + 6 * px;
+      const h = size * 1.3;
+      const top = area[1] + h / 2 + 3 * px;
+      const bottom = area[3] - h / 2 - 3 * px;
+      const left = area[0] + w / 2 + 4 * px;
+      const right = area[2] - w / 2 - 4 * px;
+      const mid = (area[0] + area[2]) / 2;
+      const cands = [];
+      for (const y of [top, bottom]) for (const x of [mid, left, right, (mid + left) / 2, (mid + right) / 2]) cands.push([x, y]);
+      cands.push([mid, (area[1] + area[3]) / 2]);
+      this.pendingLabels.push({ text: room.name.toUpperCase(), kind: "room", size, color: "#1d2330",
+        w, h, candidates: cands, area, own: null });
     }
   }
 
+  textWidth(ctx, text, size) {
+    ctx.font = `${size}px system-ui, sans-serif`;
+    return ctx.measureText(text).width;
+  }
+
+  /** Rooms' names first, then objects'; none over another or over an object's shape. */
+  drawLabels(ctx, px) {
+    const canvasBox = [0, 0, this.canvas.width, this.canvas.height];
+    const rooms = this.pendingLabels.filter((l) => l.kind === "room");
+    const objects = this.pendingLabels.filter((l) => l.kind !== "room");
+    const placed = placeLabels([...rooms, ...objects], this.objectBoxes, canvasBox);
+    const dpr = px;
+    for (const l of placed) {
+      ctx.font = `${l.size}px system-ui, sans-serif`;
+      this.label(ctx, l.text, l.x, l.y, l.color, px);
+    }
+    // In CSS pixels, for the browser tests.
+    const css = (b) => b.map((v) => v / dpr);
+    this.labelBoxes = placed.map((l) => ({ text: l.text, kind: l.kind, box: css(l.box) }));
+    this.objectBoxesCss = this.objectBoxes.map(css);
+  }
+
   drawObjects(ctx, X, Y, px, s) {
-    ctx.font = `${10 * px}px system-ui, sans-serif`;
     for (const o of this.map.objects) {
       const [cx, cy] = o.centroid;
       const [w, h] = o.size;
+      // The shape's axis-aligned box on the canvas: labels keep off it.
+      const c = Math.abs(Math.cos(o.orientation_rad));
+      const sn = Math.abs(Math.sin(o.orientation_rad));
+      const hx = ((w / 2) * c + (h / 2) * sn) * s;
+      const hy = ((w / 2) * sn + (h / 2) * c) * s;
+      const own = [X(cx) - hx, Y(cy) - hy, X(cx) + hx, Y(cy) + hy];
+      this.objectBoxes.push(own);
       ctx.save();
       ctx.translate(X(cx), Y(cy));
       ctx.rotate(-o.orientation_rad); // canvas y points down: world angles turn the other way
@@ -213,7 +256,21 @@ export class MapView {
       ctx.lineTo(x1 - 6 * px * Math.cos(ang + 0.5), y1 - 6 * px * Math.sin(ang + 0.5));
       ctx.closePath();
       ctx.fill();
-      this.label(ctx, o.name, x0, y0 - (h / 2) * s - 8 * px, "#222", px);
+      // Beside the shape, inside its room, away from the front arrow where possible.
+      const size = 10 * px;
+      const lw = this.textWidth(ctx, o.name, size) + 6 * px;
+      const lh = size * 1.3;
+      const gap = 3 * px;
+      const above = [x0, own[1] - lh / 2 - gap];
+      const below = [x0, own[3] + lh / 2 + gap];
+      const rightOf = [own[2] + lw / 2 + gap, y0];
+      const leftOf = [own[0] - lw / 2 - gap, y0];
+      const cands = fy > 0.5 ? [below, rightOf, leftOf, above]
+        : fy < -0.5 ? [above, rightOf, leftOf, below]
+          : fx > 0.5 ? [above, below, leftOf, rightOf] : [above, below, rightOf, leftOf];
+      cands.push([x0, own[1] - 1.5 * lh - gap], [x0, own[3] + 1.5 * lh + gap]);
+      this.pendingLabels.push({ text: o.name, kind: "object", size, color: "#222", w: lw, h: lh,
+        candidates: cands, area: this.roomBoxes.get(o.room) || null, own });
     }
   }
 
