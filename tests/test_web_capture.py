@@ -8,10 +8,11 @@ import time
 
 import pytest
 from test_server_support import wait_for
-from test_web_support import COP_ID, SITE, Stack, Tab, open_panel, screenshot
+from test_web_support import COP_ID, SITE, Stack, Tab, open_panel, screenshot, sync_api
 
 from robot_agent import wire
 
+expect = sync_api.expect
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
 
@@ -88,6 +89,9 @@ def test_open_dialog_keeps_its_detection_and_is_not_modal(stack: Stack, tab: Tab
     page.wait_for_selector(f'ol.questions li[data-qid="{qid}"]', state="detached",
                            timeout=10000)
     assert [e.payload["question_id"] for e in stack.events(sid, "answer")] == [qid]
+    # The events card says what was answered (it said only "answered no").
+    expect(page.locator("#events li[data-kind=answer]").first).to_contain_text(
+        "answered no to: Is the robber", timeout=10000)
     assert page.evaluate("() => document.querySelector('dialog.capture').open") is True
     screenshot(page, "capture-dialog")
     tab.check_console()

@@ -14,11 +14,16 @@ const MAX_EVENTS_SHOWN = 40;
 
 const $ = (sel) => document.querySelector(sel);
 
+const askedText = new Map(); // question id -> its text, so an answer says what it answered
+
 function eventText(ev) {
   const p = ev.payload || {};
   switch (ev.kind) {
-    case "question_asked": return `asked: ${p.text}`;
-    case "answer": return `answered ${p.answer}`;
+    case "question_asked": askedText.set(p.question_id, p.text); return `asked: ${p.text}`;
+    case "answer": {
+      const q = askedText.get(p.question_id);
+      return q ? `answered ${p.answer} to: ${q}` : `answered ${p.answer}`;
+    }
     case "statement": return `told: ${p.text}`;
     case "detection": return `detection at (${p.x_m.toFixed(2)}, ${p.y_m.toFixed(2)})`;
     case "detection_confirmed": return "detection confirmed";
