@@ -17,7 +17,8 @@ from server.event_payloads import Condition
 from server.export import FORMATS, ExportFormat, export_session
 from server.routers.deps import Manager, Session
 from server.schemas import BeliefOut, CameraOut, SessionCreate, SessionOut
-from server.sessions import LiveSession
+from server.sessions import FINAL, LiveSession
+from server.solve_progress import solve_status
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
 
@@ -29,7 +30,7 @@ def session_json(s: LiveSession) -> dict[str, Any]:
         "id": r.id, "map": r.map_name, "condition": r.condition.value, "status": s.status.value,
         "created_s": r.created_s, "started_s": r.started_s, "stopped_s": r.stopped_s,
         "robots": s.robots(), "elapsed_s": None if r.started_s is None else end - r.started_s,
-        "planner": s.planner.name,
+        "planner": s.planner.name, "solve": solve_status(s.planner),
     }
 
 
@@ -90,7 +91,8 @@ def export(session: Session, _: Experimenter,
 
 @router.get("/{session_id}/cameras", response_model=list[CameraOut])
 def cameras(session: Session, _: User) -> list[dict[str, Any]]:
-    bridge = session.bridge
+    # Frames are live only (none are stored): a finished session has none to show.
+    bridge = None if session.status in FINAL else session.bridge
     out = []
     ids: list[tuple[str, str, str | None]] = [
         (f"cop:{session.robot_id}", f"{session.robot_id} forward camera", None)]
@@ -104,6 +106,9 @@ def cameras(session: Session, _: User) -> list[dict[str, Any]]:
 
 @router.get("/{session_id}/cameras/{cam_id}/frame.jpg")
 def camera_frame(session: Session, cam_id: str, _: User) -> Response:
+    if session.status in FINAL:
+        raise HTTPException(404, f"session {session.id} is {session.status.value}: camera "
+                                 "frames are live only, none are recorded")
     entry = None if session.bridge is None else session.bridge.frame(cam_id)
     if entry is None:
         raise HTTPException(404, f"no frame from camera {cam_id!r} yet")

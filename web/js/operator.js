@@ -14,11 +14,16 @@ const MAX_EVENTS_SHOWN = 40;
 
 const $ = (sel) => document.querySelector(sel);
 
+const askedText = new Map(); // question id -> its text, so an answer says what it answered
+
 function eventText(ev) {
   const p = ev.payload || {};
   switch (ev.kind) {
-    case "question_asked": return `asked: ${p.text}`;
-    case "answer": return `answered ${p.answer}`;
+    case "question_asked": askedText.set(p.question_id, p.text); return `asked: ${p.text}`;
+    case "answer": {
+      const q = askedText.get(p.question_id);
+      return q ? `answered ${p.answer} to: ${q}` : `answered ${p.answer}`;
+    }
     case "statement": return `told: ${p.text}`;
     case "detection": return `detection at (${p.x_m.toFixed(2)}, ${p.y_m.toFixed(2)})`;
     case "detection_confirmed": return "detection confirmed";
@@ -67,9 +72,9 @@ class OperatorPage {
       onDecide: (d, ok) => this.decide(d, ok),
       imageBlob: () => this.cams.copFrameBlob(),
     });
+    // The capture dialog is not modal: the question shortcuts work while it is open.
     document.addEventListener("keydown", (ev) => {
-      if (this.capture.open) return;
-      if (this.questions.handleKey(ev)) ev.preventDefault();
+      if (ev.key !== "Escape" && this.questions.handleKey(ev)) ev.preventDefault();
     });
     // The server advertises the authenticated proxy paths of its 3-D scenes (never raw ports).
     if (health && health.viser && health.viser.operator) {
@@ -158,7 +163,10 @@ class OperatorPage {
 
   /** Once stopped or captured the server refuses inputs: say so instead of offering them. */
   applyInputsOpen(status) {
-    if (status !== "stopped" && status !== "captured") return;
+    const final = status === "stopped" || status === "captured";
+    this.capture.setFinal(final);
+    if (!final) return;
+    this.cams.finish(status);
     const why = `The session is ${status}.`;
     this.questions.setEnabled(false, why);
     this.composer.setEnabled(false, why);
@@ -186,6 +194,7 @@ class OperatorPage {
   }
 
   applyDetections(list) {
+    this.detectionsApplied = (this.detectionsApplied || 0) + 1;
     this.map.setDetections(list);
     this.capture.show(list);
   }
