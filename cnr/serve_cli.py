@@ -45,14 +45,15 @@ def serve(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt =
     import uvicorn
 
     from server.app import create_app
+    from server.http_guard import uvicorn_config
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     settings = _settings(host, port, data_dir, zenoh_listen, zenoh_connect, rate)
     if not settings.tokens():
         typer.echo("warning: no CNR_OPERATOR_TOKENS / CNR_EXPERIMENTER_TOKENS set: the API "
                    "will refuse every request", err=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level="info", ws="auto")
+    # The guarded protocol: request read deadline and connection cap (server/http_guard.py).
+    uvicorn.Server(uvicorn_config(create_app(settings), settings, log_level="info")).run()
 
 
 def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = None,

@@ -2,9 +2,11 @@
 the Zenoh session, when enabled the two viser scenes, and the session manager (which rebuilds
 unfinished sessions from their events); and closes them in reverse order.
 
-The scenes listen on loopback only (viser has no authentication) and are reached through
-:class:`server.scene_proxy.ViserProxy`: ``/viser/`` for any valid token (operators and
-experimenters), ``/viser-exp/`` for experimenters only, the latter drawing the robber's truth.
+The scenes listen on loopback only, their raw ports demand a per-process key
+(:mod:`server.scene_key`; viser has no authentication), and browsers reach them through
+:class:`server.scene_proxy.ViserProxy`: ``/viser/`` for any valid token's ticket (operators
+and experimenters), ``/viser-exp/`` for experimenters' only, the latter drawing the robber's
+truth. Tickets: :mod:`server.routers.tickets`.
 """
 
 from __future__ import annotations
@@ -20,13 +22,15 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from server.auth import Role, role_of
+from server import scene_key
+from server.auth import Grants, Principal
 from server.manager import SessionManager, load_worlds
 from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
 from server.settings import Settings
 from server.store import EventStore
 from server.store_schema import UnknownSession
+from server.tickets import TICKET_TTL_S, Tickets
 from server.zenoh_bridge import ZenohBridge
 
 log = logging.getLogger(__name__)
@@ -59,6 +63,9 @@ def _clean_errors(errors: list[Any]) -> list[dict[str, Any]]:
     return [{"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")),
              "type": str(e.get("type", ""))} for e in errors]
 
+
+#: How long a scene cookie (got for a one-time ticket) lets a browser reload the 3-D scene.
+SCENE_COOKIE_S = 12 * 3600.0
 
 #: Where the scenes are served (advertised by /api/health) and the app.state attribute of each.
 SCENE_PATHS = {"operator": "/viser/", "experimenter": "/viser-exp/"}
@@ -94,11 +101,23 @@ def _mount_scenes(app: FastAPI) -> None:
         scene = getattr(app.state, _SCENE_STATE[role], None)
         return 0 if scene is None else int(scene.port)
 
-    checks = {"operator": lambda t: role_of(app.state.tokens, t) is not None,
-              "experimenter": lambda t: role_of(app.state.tokens, t) is Role.EXPERIMENTER}
+    def redeem(scene: str, ticket: str) -> str | None:
+        # A one-time ticket for this scene becomes a cookie good for SCENE_COOKIE_S.
+        held = app.state.scene_tickets.redeem(ticket)
+        if held is None or held[1] != scene:
+            return None
+        cookie: str = app.state.scene_cookies.issue(held)
+        return cookie
+
+    def cookie_ok(scene: str, cookie: str) -> bool:
+        held = app.state.scene_cookies.peek(cookie)
+        return held is not None and held[1] == scene
+
     for role, path in SCENE_PATHS.items():
-        mount_viser_proxy(app, ViserProxy(functools.partial(port_of, role), checks[role],
-                                          prefix=path.rstrip("/")))
+        mount_viser_proxy(app, ViserProxy(
+            functools.partial(port_of, role), functools.partial(cookie_ok, role),
+            functools.partial(redeem, role), prefix=path.rstrip("/"),
+            upstream_headers=scene_key.upstream_headers()))
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -110,7 +129,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cfg.database_path.parent.mkdir(parents=True, exist_ok=True)
         store = EventStore(cfg.database_path)
-        bridge = ZenohBridge(zenoh_settings, cfg.site)
+        bridge = ZenohBridge(zenoh_settings, cfg.site, max_agents=cfg.max_agents,
+                             max_frame_bytes=cfg.max_frame_bytes)
         scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
         try:
@@ -129,6 +149,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 robot_grace_s=cfg.robot_grace_s)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
+            app.state.grants = Grants(store)
             restored = manager.restore()
             log.info("cnr server: %d session(s) restored from %s", restored, cfg.database_path)
             yield
@@ -147,6 +168,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                   lifespan=lifespan)
     app.state.settings = cfg
     app.state.tokens = cfg.tokens()
+    # (Principal, session id or scene name); tickets work once, within TICKET_TTL_S.
+    app.state.ws_tickets = Tickets[tuple[Principal, str]](TICKET_TTL_S)
+    app.state.scene_tickets = Tickets[tuple[Principal, str]](TICKET_TTL_S)
+    app.state.scene_cookies = Tickets[tuple[Principal, str]](SCENE_COOKIE_S)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -164,9 +189,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def _value(_: Request, exc: ValueError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=422)
 
-    from server.routers import health, inputs, sessions, ws
+    from server.routers import health, inputs, sessions, tickets, ws
 
-    for module in (health, sessions, inputs, ws):
+    for module in (health, sessions, inputs, tickets, ws):
         app.include_router(module.router, prefix="/api")
     app.add_middleware(BodyLimit, max_bytes=cfg.max_body_bytes)
     if cfg.viser_enabled:

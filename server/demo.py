@@ -20,6 +20,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from server.auth import operator_id
 from server.event_payloads import Condition
 from server.planner import load_hierarchical
 from server.policy_file import default_policy_path
@@ -110,13 +111,13 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     import uvicorn
 
     from server.app import create_app
+    from server.http_guard import uvicorn_config
 
     operator, experimenter = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
     cfg = settings.model_copy(update={"operator_tokens": operator,
                                       "experimenter_tokens": experimenter})
     app = create_app(cfg)
-    server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port,
-                                           log_level="warning"))
+    server = uvicorn.Server(uvicorn_config(app, cfg, log_level="warning"))
     # The main thread waits on this event, not on Thread.join: in Python 3.11 a Ctrl-C that
     # interrupts join() marks the thread finished while it runs, and the demo would then exit
     # before the server's lifespan has closed Zenoh and SQLite.
@@ -144,6 +145,7 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
         if old.status not in FINAL:
             old.stop("superseded by a new demo session")
     session = manager.create("mapA", Condition.BOTH)
+    app.state.grants.grant(session.id, operator_id(operator), time.time())  # its own operator
     session.start()
     # SIGTERM (kill, a service manager) takes Ctrl-C's way out: by default it would end this
     # process alone and leave the cop, robber, cameras and solver running without it.
@@ -155,11 +157,11 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     try:
         with agents(cfg):
             print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
-            print(f"  operator:     {base}/?token={operator}&session={session.id}")
-            print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
+            # The token rides in the fragment: browsers never send it, so no log can hold it.
+            print(f"  operator:     {base}/?session={session.id}#token={operator}")
+            print(f"  experimenter: {base}/?session={session.id}#token={experimenter}")
             if cfg.viser_enabled:
-                print(f"  3-D scene:    {base}/viser/?token={operator}")
-                print(f"  with truth:   {base}/viser-exp/?token={experimenter}")
+                print("  3-D scene:    in the panel's 3-D view (with truth on the experimenter's)")
             print(f"  API docs:     {base}/docs   health: {base}/api/health")
             print("Ctrl-C to stop.")
             try:

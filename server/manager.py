@@ -58,6 +58,7 @@ class SessionManager:
             raise ValueError(f"scenes: all must show one map, got "
                              f"{sorted({sc.world.name for sc in self.scenes})}")
         self._lock = threading.Lock()
+        self._start_lock = threading.Lock()  # check-then-start of one robot's sessions
         self._live: dict[str, LiveSession] = {}
         self._planners: dict[str, Planner] = {}
         self._truth_due_s = 0.0
@@ -154,6 +155,17 @@ class SessionManager:
         rec = self.store.create_session(world.name, world.digest, condition,
                                         stamp_s=time.time(), params=params, source="experimenter")
         return self.get(rec.id)
+
+    def start(self, live: LiveSession) -> None:
+        """Start ``live``, unless its robot already has a running (or paused) session: two
+        sessions would both drive it (InputRefused 409 naming the other)."""
+        with self._start_lock:
+            busy = [s.id for s in self._sessions_of(live.robot_id) if s is not live
+                    and s.status in (SessionStatus.RUNNING, SessionStatus.PAUSED)]
+            if busy:
+                raise InputRefused(f"robot_id: robot {live.robot_id!r} is already driven by "
+                                   f"running session {busy[0]}; stop it first", 409)
+            live.start()
 
     def _sessions_of(self, robot_id: str) -> list[LiveSession]:
         with self._lock:

@@ -1,8 +1,9 @@
 """The operator's 3-D scene in viser: the map, the belief heatmap, the cop and (optionally) truth.
 
 viser runs its own thread and event loop (docs/libraries.md, "viser"); every method here may
-be called from any thread. viser has no authentication: bind it to loopback (the default here)
-and serve it to browsers through :mod:`server.scene_proxy`, which checks the session token.
+be called from any thread. viser has no authentication: it binds to loopback (the default
+here), its raw port demands the process's secret key (:mod:`server.scene_key`), and browsers
+reach it through :mod:`server.scene_proxy`, which checks their ticket or scene cookie.
 
 World frame = map frame (x east, y north) with z up, metres. The truth (the robber's real
 position and track) is drawn only when ``show_truth`` is set: one server per audience, so the
@@ -23,6 +24,7 @@ from matplotlib.colors import to_rgb
 from numpy.typing import ArrayLike, NDArray
 
 from maps.model import Camera, Map
+from server import scene_key
 from server.heatmap import BeliefThrottle, Bounds, as_picture
 
 WALL_HEIGHT_M = 1.0  # low walls: the operator looks into rooms from above at an angle
@@ -153,6 +155,7 @@ class SceneServer:
         with self._lock:
             if self._server is not None:
                 raise RuntimeError("SceneServer already started")
+            scene_key.install()  # the raw port refuses requests without the proxy's key
             self._server = viser.ViserServer(host=self.host, port=self._requested_port,
                                              verbose=False)
             self._build_static(self._server.scene)

@@ -2,12 +2,16 @@
 
 viser has no authentication and serves its page and its WebSocket on one port
 (docs/libraries.md, "viser"). The service keeps viser on 127.0.0.1 and mounts
-:class:`ViserProxy` at ``/viser``: every HTTP GET and every WebSocket is forwarded only after
-``check_token`` accepts the token, taken from ``?token=`` or else from the ``cnr_token`` cookie.
+:class:`ViserProxy` at ``/viser``: every HTTP GET and every WebSocket is forwarded only with a
+credential: a one-time ``?ticket=`` (``POST /api/scene-ticket``), which ``redeem_ticket``
+exchanges for a scene cookie, or that ``cnr_scene`` cookie, which ``check_cookie`` accepts.
+No bearer token ever rides in the URL or the cookie (URLs end up in access logs). Requests
+forwarded upstream carry ``upstream_headers`` (the scene's secret key, which viser's raw
+port demands: :mod:`server.scene`).
 
 Why a cookie: the viser page derives its WebSocket address from the page address with the
-query dropped (``/viser/?token=T`` connects to ``ws://host/viser``), so the token cannot ride
-on the WebSocket URL. A GET that authenticates with ``?token=`` therefore sets an HttpOnly,
+query dropped (``/viser/?ticket=T`` connects to ``ws://host/viser``), so the ticket cannot ride
+on the WebSocket URL. A GET that presents a ticket therefore sets an HttpOnly,
 SameSite=Strict cookie scoped to the prefix, which the browser sends with the handshake.
 Because that address has no trailing slash, :func:`mount_viser_proxy` also routes the bare
 prefix for WebSockets.
@@ -33,14 +37,14 @@ Message = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[Message]]
 Send = Callable[[Message], Awaitable[None]]
 
-TOKEN_COOKIE = "cnr_token"
-TOKEN_QUERY = "token"
+SCENE_COOKIE = "cnr_scene"
+TICKET_QUERY = "ticket"
 #: Upstream response headers worth passing on; hop-by-hop ones must not be.
 _PASS_HEADERS = ("content-type", "content-encoding", "content-length", "etag",
                  "last-modified", "cache-control")
 #: viser sends whole scenes (and images) in one message; its own server allows 50 MB.
 _WS_MAX_BYTES = 50 * 1024 * 1024
-#: Tokens put into a cookie verbatim must not need quoting (no ; , space or quotes).
+#: Cookie values put in verbatim must not need quoting (no ; , space or quotes).
 _COOKIE_SAFE = re.compile(r"[A-Za-z0-9._~+/=-]+")
 
 
@@ -52,20 +56,20 @@ def _header(scope: Scope, name: str) -> str | None:
     return None
 
 
-def token_from_scope(scope: Scope) -> tuple[str | None, bool]:
-    """The request's token and whether it came from the query (else the cookie)."""
+def credentials(scope: Scope) -> tuple[str | None, str | None]:
+    """The request's ``?ticket=`` and its scene cookie (either may be None)."""
     query = bytes(scope.get("query_string", b"")).decode("latin-1")
-    for k, v in parse_qsl(query, keep_blank_values=True):
-        if k == TOKEN_QUERY:
-            return v, True
+    ticket = next((v for k, v in parse_qsl(query, keep_blank_values=True)
+                   if k == TICKET_QUERY), None)
+    cookie: str | None = None
     cookie_header = _header(scope, "cookie")
     if cookie_header:
         jar = SimpleCookie()
-        with contextlib.suppress(Exception):  # a malformed cookie header means "no token"
+        with contextlib.suppress(Exception):  # a malformed cookie header means "no cookie"
             jar.load(cookie_header)
-        if TOKEN_COOKIE in jar:
-            return jar[TOKEN_COOKIE].value, False
-    return None, False
+        if SCENE_COOKIE in jar:
+            cookie = jar[SCENE_COOKIE].value
+    return ticket, cookie
 
 
 class ViserProxy:
@@ -77,13 +81,16 @@ class ViserProxy:
     """
 
     def __init__(self, upstream_port: int | Callable[[], int],
-                 check_token: Callable[[str], bool], *, prefix: str = "/viser",
+                 check_cookie: Callable[[str], bool],
+                 redeem_ticket: Callable[[str], str | None], *, prefix: str = "/viser",
                  upstream_host: str = "127.0.0.1", check_origin: bool = True,
-                 timeout_s: float = 10.0) -> None:
+                 timeout_s: float = 10.0,
+                 upstream_headers: dict[str, str] | None = None) -> None:
         if prefix and (not prefix.startswith("/") or prefix.endswith("/")):
             raise ValueError(f"prefix must start with '/' and not end with one, got {prefix!r}")
         self._port = upstream_port
-        self._check_token = check_token
+        self._check_cookie, self._redeem = check_cookie, redeem_ticket
+        self._up_headers = dict(upstream_headers or {})
         self.prefix = prefix
         self._host = upstream_host
         self._check_origin = check_origin
@@ -101,19 +108,21 @@ class ViserProxy:
         if self.prefix and (path == self.prefix or path.startswith(self.prefix + "/")):
             path = path[len(self.prefix):]
         query = bytes(scope.get("query_string", b"")).decode("latin-1")
-        kept = [(k, v) for k, v in parse_qsl(query, keep_blank_values=True) if k != TOKEN_QUERY]
+        kept = [(k, v) for k, v in parse_qsl(query, keep_blank_values=True) if k != TICKET_QUERY]
         return (path or "/") + (f"?{urlencode(kept)}" if kept else "")
 
-    def _auth_status(self, scope: Scope) -> tuple[int, bool]:
-        """200 if allowed (and whether to set the cookie), 401 without a token, 403 if bad."""
-        token, from_query = token_from_scope(scope)
-        if not token:
-            return 401, False
-        try:
-            ok = bool(self._check_token(token))
-        except Exception:  # a failing checker must fail closed, not open
-            ok = False
-        return (200, from_query) if ok else (403, False)
+    def _auth_status(self, scope: Scope, redeem: bool) -> tuple[int, str | None]:
+        """200 if allowed (and a new cookie value to set, when a ticket was redeemed), 401
+        without any credential, 403 with a bad one. WebSockets never redeem tickets."""
+        ticket, cookie = credentials(scope)
+        try:  # a failing checker must fail closed, not open
+            if ticket and redeem and (fresh := self._redeem(ticket)) is not None:
+                return 200, fresh
+            if cookie and self._check_cookie(cookie):
+                return 200, None
+        except Exception:
+            return 403, None
+        return (403, None) if ticket or cookie else (401, None)
 
     def _origin_ok(self, scope: Scope) -> bool:
         # Cross-site WebSocket hijacking: browsers send Origin; it must name this host.
@@ -137,18 +146,18 @@ class ViserProxy:
         if method not in ("GET", "HEAD"):
             await _plain(send, 405, "viser proxy: only GET and HEAD", [(b"allow", b"GET, HEAD")])
             return
-        status, set_cookie = self._auth_status(scope)
+        status, new_cookie = self._auth_status(scope, redeem=True)
         if status != 200:
-            await _plain(send, status, "missing token" if status == 401 else "invalid token",
-                         [(b"www-authenticate", b"Bearer")] if status == 401 else [])
+            await _plain(send, status, "missing ticket" if status == 401 else
+                         "invalid, used or expired ticket", [])
             return
         url = f"http://{self._host}:{self.upstream_port()}{self._upstream_target(scope)}"
         fwd = {k: v for k in ("accept", "accept-encoding") if (v := _header(scope, k))}
+        fwd.update(self._up_headers)
         headers: list[tuple[bytes, bytes]] = []
-        token, _ = token_from_scope(scope)
-        if set_cookie and token is not None and _COOKIE_SAFE.fullmatch(token):
+        if new_cookie is not None and _COOKIE_SAFE.fullmatch(new_cookie):
             secure = "; Secure" if scope.get("scheme") == "https" else ""
-            cookie = (f"{TOKEN_COOKIE}={token}; Path={self.prefix or '/'}; HttpOnly; "
+            cookie = (f"{SCENE_COOKIE}={new_cookie}; Path={self.prefix or '/'}; HttpOnly; "
                       f"SameSite=Strict{secure}")
             headers.append((b"set-cookie", cookie.encode("latin-1")))
         try:
@@ -170,7 +179,7 @@ class ViserProxy:
         first = await receive()
         if first["type"] != "websocket.connect":
             return
-        status, _ = self._auth_status(scope)
+        status, _ = self._auth_status(scope, redeem=False)
         if status == 200 and not self._origin_ok(scope):
             status = 403
         if status != 200:
@@ -181,7 +190,8 @@ class ViserProxy:
         try:
             upstream = await ws_connect(url, subprotocols=protocols or None,
                                         max_size=_WS_MAX_BYTES, compression=None,
-                                        open_timeout=self._timeout_s)
+                                        open_timeout=self._timeout_s,
+                                        additional_headers=self._up_headers or None)
         except (OSError, websockets.exceptions.WebSocketException, TimeoutError):
             await _deny(scope, send, 502)
             return

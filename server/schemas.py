@@ -21,6 +21,22 @@ class SessionCreate(_Request):
     robot_id: str | None = Field(None, min_length=1, max_length=64,
                                  description="the cop this session drives (default: settings)")
     rate_hz: float | None = Field(None, gt=0.0, le=50.0, description="policy loop rate [Hz]")
+    operators: list[str] = Field(default_factory=list, max_length=64,
+                                 description="operator ids granted this session at once")
+
+
+class GrantIn(_Request):
+    operator: str = Field(min_length=1, max_length=64, description="an operator id")
+
+
+class GrantsOut(BaseModel):
+    session: str
+    operators: list[str]
+
+
+class TicketOut(BaseModel):
+    ticket: str
+    expires_s: float
 
 
 class AnswerIn(_Request):
@@ -129,6 +145,10 @@ class HealthRobot(BaseModel):
     id: str
     role: str
     alive: bool
+
+
+class HealthBrief(BaseModel):
+    status: str
 
 
 class Health(BaseModel):

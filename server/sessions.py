@@ -27,7 +27,7 @@ from server.hub import Hub
 from server.planner import Plan, Planner
 from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
 from server.store import EventStore, NewEvent
-from server.store_schema import SessionRecord, SessionStatus
+from server.store_schema import EventRecord, SessionRecord, SessionStatus
 from server.zenoh_bridge import ZenohBridge
 
 log = logging.getLogger(__name__)
@@ -250,8 +250,22 @@ class LiveSession:
         if self.status in FINAL:
             raise InputRefused(f"session {self.id} is {self.status.value}")
 
-    def answer(self, question_id: str, answer: str, source: str) -> int:
+    def _prior(self, idem_key: str | None, *kinds: EventKind) -> EventRecord | None:
+        """The event an earlier request with this Idempotency-Key made (caller holds the lock),
+        so that a retry returns the first result instead of appending a second event."""
+        if idem_key is None:
+            return None
+        ev = self.store.by_idem_key(self.id, idem_key)
+        if ev is not None and ev.kind not in kinds:
+            raise InputRefused(f"Idempotency-Key {idem_key!r} was already used for a "
+                               f"{ev.kind.value} in this session", 422)
+        return ev
+
+    def answer(self, question_id: str, answer: str, source: str,
+               idem_key: str | None = None) -> int:
         with self.lock:
+            if (prior := self._prior(idem_key, EventKind.ANSWER)) is not None:
+                return prior.seq
             self._check_open()
             if question_id not in self.log.questions:
                 raise InputRefused(f"question_id: no question {question_id!r} in this session",
@@ -259,7 +273,7 @@ class LiveSession:
             if question_id in self.log.answered:
                 raise InputRefused(f"question {question_id!r} is already answered")
             seq = self._append([NewEvent(EventKind.ANSWER, source, {
-                "question_id": question_id, "answer": answer}, time.time())])[0]
+                "question_id": question_id, "answer": answer}, time.time(), idem_key)])[0]
             q = self.log.questions[question_id]
             self._answered_s[(q["relation"], q["reference"])] = time.time()
         self._wake.set()
@@ -267,7 +281,7 @@ class LiveSession:
         return seq
 
     def statement(self, positive: bool, relation: str, reference: str,
-                  source: str) -> tuple[int, str]:
+                  source: str, idem_key: str | None = None) -> tuple[int, str]:
         if self.condition not in (Condition.PUSH_ONLY, Condition.BOTH):
             raise InputRefused(f"condition {self.condition.value!r} takes no pushed statements")
         try:
@@ -275,6 +289,8 @@ class LiveSession:
         except ValueError as err:
             raise InputRefused(str(err), 422) from None
         with self.lock:
+            if (prior := self._prior(idem_key, EventKind.STATEMENT)) is not None:
+                return prior.seq, str(prior.payload["text"])
             self._check_open()
             pose = self.cop_pose()
             cop = {} if pose is None else {"cop_x_m": pose[0], "cop_y_m": pose[1],
@@ -282,19 +298,23 @@ class LiveSession:
             seq = self._append([NewEvent(EventKind.STATEMENT, source, {
                 "positive": st.positive, "relation": st.relation.value,
                 "reference": st.reference, "kind": st.kind.value, "text": st.text(), **cop},
-                time.time())])[0]
+                time.time(), idem_key)])[0]
         self._wake.set()
         return seq, st.text()
 
-    def decide_detection(self, detection_seq: int, confirm: bool, source: str) -> tuple[int, bool]:
+    def decide_detection(self, detection_seq: int, confirm: bool, source: str,
+                         idem_key: str | None = None) -> tuple[int, bool]:
         with self.lock:
+            kinds = (EventKind.DETECTION_CONFIRMED, EventKind.DETECTION_REJECTED)
+            if (prior := self._prior(idem_key, *kinds)) is not None:
+                return prior.seq, prior.kind is EventKind.DETECTION_CONFIRMED
             self._check_open()
             det = self.log.pending_detections.get(detection_seq)
             if det is None:
                 raise InputRefused(f"no pending detection with seq {detection_seq}", 404)
             now = time.time()
             kind = EventKind.DETECTION_CONFIRMED if confirm else EventKind.DETECTION_REJECTED
-            events = [NewEvent(kind, source, {"detection_seq": detection_seq}, now)]
+            events = [NewEvent(kind, source, {"detection_seq": detection_seq}, now, idem_key)]
             if confirm:
                 events.append(NewEvent(EventKind.CAPTURE, "server", {
                     "robot_id": det["robot_id"], "x_m": det["x_m"], "y_m": det["y_m"],

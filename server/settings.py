@@ -55,6 +55,18 @@ class Settings(BaseSettings):
         description="after a restart, a running session's cop that is not back within this "
         "many seconds is marked lost (the session pauses until it returns)")
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)
+    http_read_timeout_s: float = Field(
+        default=20.0, gt=0.0, le=300.0,
+        description="a request's headers and body must arrive within this many seconds of "
+        "the connection opening (or of the previous response); else it is closed (408)")
+    http_max_connections: int = Field(
+        default=1000, ge=1, le=100_000,
+        description="open HTTP and WebSocket connections; past it the oldest connection still "
+        "sending its request is closed, or the new one gets an immediate 503")
+    max_agents: int = Field(default=256, ge=1, le=100_000,
+                            description="robots and cameras tracked per site")
+    max_frame_bytes: int = Field(default=2 * 1024 * 1024, ge=1024,
+                                 description="largest Zenoh sample (camera frame) accepted")
     policy_dir: Path | None = Field(default=None,
                                   description="folder holding policies/<map>.policy.json.gz "
                                   "(default data_dir)")
@@ -70,7 +82,8 @@ class Settings(BaseSettings):
     viser_exp_port: int = Field(default=0, ge=0, le=65535,
                                 description="experimenter scene's loopback port (0: any free one)")
 
-    @field_validator("policy_rate_hz", "question_refresh_s", "robot_grace_s")
+    @field_validator("policy_rate_hz", "question_refresh_s", "robot_grace_s",
+                     "http_read_timeout_s")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

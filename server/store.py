@@ -17,7 +17,6 @@ Usage::
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import threading
 import uuid
@@ -28,9 +27,7 @@ from typing import Any, NamedTuple
 
 from server.event_payloads import Condition, EventKind, event_kind, validate_payload
 from server.store_schema import (
-    DDL,
     EVENT_COLUMNS,
-    SCHEMA_VERSION,
     SESSION_COLUMNS,
     TRANSITIONS,
     EventRecord,
@@ -39,34 +36,42 @@ from server.store_schema import (
     SessionStatus,
     StoreError,
     UnknownSession,
+    check_or_create,
     event_from_row,
     finite_stamp,
     plain_json,
     session_from_row,
 )
+from server.store_throttle import OdometryThrottle
 
 
 class NewEvent(NamedTuple):
-    """One event for :meth:`EventStore.append_many`."""
+    """One event for :meth:`EventStore.append_many`; ``idem_key`` only on human inputs."""
 
     kind: EventKind | str
     source: str
     payload: Mapping[str, Any]
     stamp_s: float
+    idem_key: str | None = None
 
 
 def _prepare(
-    kind: EventKind | str, source: str, payload: Mapping[str, Any], stamp_s: float
-) -> tuple[float, str, str, str]:
-    """Validated ``(stamp_s, kind, source, payload_json)``; ValueError names the bad field."""
+    kind: EventKind | str, source: str, payload: Mapping[str, Any], stamp_s: float,
+    idem_key: str | None = None,
+) -> tuple[float, str, str, str, str | None]:
+    """Validated ``(stamp_s, kind, source, payload_json, idem_key)``; ValueError names the
+    bad field."""
     k = event_kind(kind)
+    if idem_key is not None and (not isinstance(idem_key, str) or not idem_key):
+        raise ValueError(f"idem_key: expected a non-empty string or None, got {idem_key!r}")
     if not isinstance(source, str) or not source.strip():
         raise ValueError(f"source: expected a non-empty string, got {source!r}")
     stamp = finite_stamp(stamp_s)
     if not isinstance(payload, Mapping):
         raise ValueError(f"payload: expected a mapping, got {type(payload).__name__}")
     plain = plain_json(dict(payload), "payload")
-    return stamp, k.value, source, validate_payload(k, json.dumps(plain, allow_nan=False))
+    return (stamp, k.value, source, validate_payload(k, json.dumps(plain, allow_nan=False)),
+            idem_key)
 
 
 class EventStore:
@@ -107,35 +112,11 @@ class EventStore:
         conn.execute("PRAGMA foreign_keys=ON")
         conn.execute("BEGIN IMMEDIATE")  # two processes opening a new file: one creates it
         try:
-            self._check_or_create(conn)
+            check_or_create(conn, self.path)
         except BaseException:
             conn.execute("ROLLBACK")
             raise
         conn.execute("COMMIT")
-
-    def _check_or_create(self, conn: sqlite3.Connection) -> None:
-        version = conn.execute("PRAGMA user_version").fetchone()[0]
-        if version > SCHEMA_VERSION:
-            raise StoreError(
-                f"{self.path}: event store schema version {version} is newer than this cnr "
-                f"supports ({SCHEMA_VERSION}); upgrade cnr to open it"
-            )
-        if version == SCHEMA_VERSION:
-            return
-        if version != 0:
-            raise StoreError(
-                f"{self.path}: event store schema version {version} has no migration to "
-                f"{SCHEMA_VERSION}"
-            )
-        tables = conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
-        if tables:
-            names = ", ".join(sorted(t[0] for t in tables))
-            raise StoreError(
-                f"{self.path}: SQLite file has tables ({names}) but is not a cnr event store"
-            )
-        for statement in DDL:
-            conn.execute(statement)
-        conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     # ----------------------------------------------------------------- transactions
     @contextmanager
@@ -193,7 +174,7 @@ class EventStore:
             "condition": cond.value,
             "params": plain_params,
         }
-        stamp, kind, src, payload_json = _prepare(
+        stamp, kind, src, payload_json, _ = _prepare(
             EventKind.SESSION_CREATED, source, payload, stamp_s
         )
         with self._tx(write=True) as conn:
@@ -294,11 +275,11 @@ class EventStore:
         seqs: list[int] = []
         with self._tx(write=True) as conn:
             self._session_row(conn, session_id)
-            for stamp, kind, source, payload_json in rows:
+            for stamp, kind, source, payload_json, idem_key in rows:
                 cur = conn.execute(
-                    "INSERT INTO events (session_id, stamp_s, kind, source, payload_json) "
-                    "VALUES (?, ?, ?, ?, ?)",
-                    (session_id, stamp, kind, source, payload_json),
+                    "INSERT INTO events (session_id, stamp_s, kind, source, payload_json, "
+                    "idem_key) VALUES (?, ?, ?, ?, ?, ?)",
+                    (session_id, stamp, kind, source, payload_json, idem_key),
                 )
                 assert cur.lastrowid is not None  # an INSERT into a rowid table sets it
                 seqs.append(cur.lastrowid)
@@ -340,6 +321,28 @@ class EventStore:
             ).fetchall()
         return session, [event_from_row(r) for r in rows]
 
+    def by_idem_key(self, session_id: str, idem_key: str) -> EventRecord | None:
+        """The session's event appended with this Idempotency-Key, if any."""
+        with self._tx(write=False) as conn:
+            row = conn.execute(f"SELECT {EVENT_COLUMNS} FROM events WHERE session_id = ? "
+                               "AND idem_key = ?", (session_id, idem_key)).fetchone()
+        return None if row is None else event_from_row(row)
+
+    def grant(self, session_id: str, operator_id: str, stamp_s: float) -> None:
+        """Let the operator ``operator_id`` act on the session (idempotent)."""
+        with self._tx(write=True) as conn:
+            self._session_row(conn, session_id)
+            conn.execute("INSERT OR IGNORE INTO operator_grants VALUES (?, ?, ?)",
+                         (session_id, operator_id, finite_stamp(stamp_s)))
+
+    def grants(self) -> dict[str, set[str]]:
+        """session id -> the operator ids granted it."""
+        out: dict[str, set[str]] = {}
+        with self._tx(write=False) as conn:
+            for sid, oid in conn.execute("SELECT session_id, operator_id FROM operator_grants"):
+                out.setdefault(sid, set()).add(oid)
+        return out
+
     def last_seq(self, session_id: str) -> int:
         """The session's highest seq (0 if it has no event)."""
         with self._tx(write=False) as conn:
@@ -361,32 +364,6 @@ class EventStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class OdometryThrottle:
-    """Decides which odometry stamps to store, at most one per ``min_interval_s`` per robot.
-
-    A stamp is kept when it is at least ``min_interval_s`` after the robot's last kept stamp
-    (less a 1 µs slack, so that 10 Hz stamps written as 0.1 s steps are not lost to rounding);
-    stamps going back in time are dropped.
-    """
-
-    SLACK_S = 1e-6
-
-    def __init__(self, min_interval_s: float) -> None:
-        interval = finite_stamp(min_interval_s, "min_interval_s")
-        if interval < 0.0:
-            raise ValueError(f"min_interval_s: must be >= 0, got {min_interval_s!r}")
-        self.min_interval_s = interval
-        self._last_s: dict[str, float] = {}
-
-    def should_store(self, stamp_s: float, robot_id: str = "") -> bool:
-        stamp = finite_stamp(stamp_s)
-        last = self._last_s.get(robot_id, -math.inf)
-        if stamp - last < self.min_interval_s - self.SLACK_S or stamp < last:
-            return False
-        self._last_s[robot_id] = stamp
-        return True
 
 
 __all__ = [

@@ -5,14 +5,16 @@ from __future__ import annotations
 import json
 import math
 import numbers
+import sqlite3
 from dataclasses import dataclass
 from enum import StrEnum
+from pathlib import Path
 from typing import Any
 
 from server.event_payloads import Condition, EventKind
 
 #: Stored in ``PRAGMA user_version``. Bump it with a migration when a table changes.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 DDL = (
     """
@@ -53,6 +55,27 @@ DDL = (
     """,
     # A session that has events cannot vanish: the foreign key refuses it (foreign_keys=ON).
 )
+
+#: Statements taking a file from version ``v`` to ``v + 1``; a new file runs DDL and then all.
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    1: (
+        # The client's Idempotency-Key of a human input: a retry finds the event it already
+        # made instead of appending a second one. NULL for every other event (and every event
+        # of a version-1 file); UNIQUE per session.
+        "ALTER TABLE events ADD COLUMN idem_key TEXT",
+        "CREATE UNIQUE INDEX events_by_idem_key ON events (session_id, idem_key) "
+        "WHERE idem_key IS NOT NULL",
+        # Which operator tokens (by their public id) may act on which session.
+        """
+        CREATE TABLE operator_grants (
+            session_id TEXT NOT NULL REFERENCES sessions(id),
+            operator_id TEXT NOT NULL CHECK (length(operator_id) > 0),
+            granted_s REAL NOT NULL,
+            PRIMARY KEY (session_id, operator_id)
+        )
+        """,
+    ),
+}
 
 
 class SessionStatus(StrEnum):
@@ -212,3 +235,29 @@ def finite_stamp(stamp_s: Any, name: str = "stamp_s") -> float:
     if not math.isfinite(stamp):
         raise ValueError(f"{name}: must be finite, got {stamp_s!r}")
     return stamp
+
+
+def check_or_create(conn: sqlite3.Connection, path: Path) -> None:
+    """Create the tables in a new file, or migrate an older one (in the caller's transaction)."""
+    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    if version > SCHEMA_VERSION:
+        raise StoreError(
+            f"{path}: event store schema version {version} is newer than this cnr "
+            f"supports ({SCHEMA_VERSION}); upgrade cnr to open it"
+        )
+    if version == SCHEMA_VERSION:
+        return
+    if version == 0:
+        tables = conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'").fetchall()
+        if tables:
+            names = ", ".join(sorted(t[0] for t in tables))
+            raise StoreError(
+                f"{path}: SQLite file has tables ({names}) but is not a cnr event store"
+            )
+        for statement in DDL:
+            conn.execute(statement)
+        version = 1
+    for v in range(version, SCHEMA_VERSION):  # older files are upgraded in place, kept
+        for statement in MIGRATIONS[v]:
+            conn.execute(statement)
+    conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")

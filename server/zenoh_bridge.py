@@ -43,11 +43,20 @@ class FrameEntry:
     rx_s: float
 
 
+#: Limits on what unauthenticated senders can make the server hold: agents tracked per site
+#: (robots and cameras; more ids are counted as ``too_many_agents`` and ignored), and the size
+#: of one camera frame sample (``frame_too_large``; a 640x480 JPEG is ~50 kB).
+MAX_AGENTS = 256
+MAX_FRAME_BYTES = 2 * 1024 * 1024
+
+
 class ZenohBridge:
     """Open with :meth:`start`, close with :meth:`close`; everything else is thread-safe."""
 
-    def __init__(self, settings: ZenohSettings, site: str) -> None:
+    def __init__(self, settings: ZenohSettings, site: str, *, max_agents: int = MAX_AGENTS,
+                 max_frame_bytes: int = MAX_FRAME_BYTES) -> None:
         self.settings, self.site = settings, wire.validate_id(site, "site")
+        self.max_agents, self.max_frame_bytes = max_agents, max_frame_bytes
         self.stats = wire.WireStats()
         self.session: zenoh.Session | None = None
         self._lock = threading.Lock()
@@ -103,8 +112,12 @@ class ZenohBridge:
 
     # ------------------------------------------------------------------ callbacks
     def _agent(self, kind: str, ident: str) -> AgentState:
+        """The agent's state (caller holds the lock); WireError past ``max_agents``."""
         a = self._agents.get((kind, ident))
         if a is None:
+            if len(self._agents) >= self.max_agents:
+                raise wire.WireError("too_many_agents", f"{kind} {ident!r}: the site already "
+                                     f"has {self.max_agents} agents")
             a = AgentState(ident, kind, "camera" if kind == "camera" else "unknown")
             self._agents[(kind, ident)] = a
         return a
@@ -125,12 +138,18 @@ class ZenohBridge:
         if sample.kind != zenoh.SampleKind.PUT:
             return
         key = str(sample.key_expr)
+        if len(sample.payload) > self.max_frame_bytes:  # before copying or decoding it
+            self.stats.reject(wire.WireError("frame_too_large", f"{key}: {len(sample.payload)} "
+                                             f"bytes > {self.max_frame_bytes}"))
+            return
         msg = self.stats.decode(key, sample.payload.to_bytes())
         if msg is None:
             return
         now = time.time()
         try:
             self._handle(key, msg, now)
+        except wire.WireError as err:
+            self.stats.reject(err)
         except Exception:  # a listener bug must not kill Zenoh's callback thread
             log.exception("handling %s failed", key)
 
@@ -163,10 +182,14 @@ class ZenohBridge:
             self.stats.reject(err)
             return
         alive = sample.kind == zenoh.SampleKind.PUT
-        with self._lock:
-            a = self._agent(info.kind, info.id)
-            changed = a.alive != alive
-            a.alive = alive
+        try:
+            with self._lock:
+                a = self._agent(info.kind, info.id)
+                changed = a.alive != alive
+                a.alive = alive
+        except wire.WireError as err:
+            self.stats.reject(err)
+            return
         if changed:
             log.info("%s %s is %s", info.kind, info.id, "alive" if alive else "lost")
             for fn in self._presence:

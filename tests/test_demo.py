@@ -6,6 +6,7 @@ own."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -71,9 +72,15 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
     children: set[int] = set()
     try:
         def robots_alive() -> bool:
-            assert proc.poll() is None, (tmp_path / "demo.log").read_text()
+            text = (tmp_path / "demo.log").read_text()
+            assert proc.poll() is None, text
+            # The printed experimenter link carries its token in the fragment.
+            found = re.search(r"experimenter: \S+#token=(\S+)", text)
+            if found is None:
+                return False
             try:
-                health = httpx.get(f"http://127.0.0.1:{port}/api/health").json()
+                health = httpx.get(f"http://127.0.0.1:{port}/api/health", headers={
+                    "Authorization": f"Bearer {found.group(1)}"}).json()
             except httpx.TransportError:
                 return False
             return {r["id"] for r in health["robots"] if r["alive"]} >= {"cop1", "robber1"}

@@ -33,11 +33,13 @@ from websockets.exceptions import InvalidStatus
 
 from maps.model import Map
 from policies.mixtures.gaussian import from_weights
+from server import scene_key
 from server.heatmap import BeliefThrottle, belief_heatmap, colorize, grid_centres, heatmap_png
 from server.scene import SceneServer
-from server.scene_proxy import TOKEN_COOKIE, ViserProxy, mount_viser_proxy
+from server.scene_proxy import SCENE_COOKIE, ViserProxy, mount_viser_proxy
 
-GOOD = "operator-token-1"
+GOOD = "ticket-1"  # the one ticket the test proxy redeems, for the cookie COOKIE
+COOKIE = "scene-cookie-1"
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
@@ -243,15 +245,17 @@ def test_scene_rejects_bad_updates(scene: SceneServer) -> None:
 
 def proxied_app(scene: SceneServer) -> FastAPI:
     app = FastAPI()
-    mount_viser_proxy(app, ViserProxy(lambda: scene.port, lambda t: t == GOOD))
+    mount_viser_proxy(app, ViserProxy(lambda: scene.port, lambda c: c == COOKIE,
+                                      lambda t: COOKIE if t == GOOD else None,
+                                      upstream_headers=scene_key.upstream_headers()))
     return app
 
 
 def test_proxy_refuses_missing_and_wrong_tokens(scene: SceneServer) -> None:
     with TestClient(proxied_app(scene)) as client:
         assert client.get("/viser/").status_code == 401
-        assert client.get("/viser/?token=nope").status_code == 403
-        client.cookies.set(TOKEN_COOKIE, "nope")
+        assert client.get("/viser/?ticket=nope").status_code == 403
+        client.cookies.set(SCENE_COOKIE, "nope")
         assert client.get("/viser/").status_code == 403
         with pytest.raises(WebSocketDenialResponse) as denied:
             with client.websocket_connect("/viser", subprotocols=[SUBPROTOCOL]):
@@ -262,7 +266,24 @@ def test_proxy_refuses_missing_and_wrong_tokens(scene: SceneServer) -> None:
             with client.websocket_connect("/viser", subprotocols=[SUBPROTOCOL]):
                 pass
         assert denied.value.status_code == 401
-        assert client.post(f"/viser/?token={GOOD}").status_code == 405
+        assert client.post(f"/viser/?ticket={GOOD}").status_code == 405
+
+
+def test_raw_port_refuses_requests_without_the_scene_key(scene: SceneServer) -> None:
+    raw = f"127.0.0.1:{scene.port}"
+    assert httpx.get(f"http://{raw}/", timeout=10.0).status_code == 403
+    assert httpx.get(f"http://{raw}/", headers={scene_key.HEADER: "guess"},
+                     timeout=10.0).status_code == 403
+    page = httpx.get(f"http://{raw}/", headers=scene_key.upstream_headers(), timeout=10.0)
+    assert page.status_code == 200 and "<title>Viser</title>" in page.text
+
+    async def handshake() -> int:
+        with pytest.raises(InvalidStatus) as refused:
+            async with ws_connect(f"ws://{raw}", subprotocols=[SUBPROTOCOL]):  # type: ignore[list-item]
+                pass
+        return int(refused.value.response.status_code)
+
+    assert asyncio.run(handshake()) == 403  # the scene (truth included) is not sent
 
 
 def test_proxy_fails_closed_when_the_checker_raises(scene: SceneServer) -> None:
@@ -270,9 +291,9 @@ def test_proxy_fails_closed_when_the_checker_raises(scene: SceneServer) -> None:
         raise RuntimeError("token store down")
 
     app = FastAPI()
-    mount_viser_proxy(app, ViserProxy(lambda: scene.port, broken))
+    mount_viser_proxy(app, ViserProxy(lambda: scene.port, broken, broken))
     with TestClient(app) as client:
-        assert client.get(f"/viser/?token={GOOD}").status_code == 403
+        assert client.get(f"/viser/?ticket={GOOD}").status_code == 403
 
 
 def test_proxy_serves_viser_and_relays_the_websocket(scene: SceneServer, map_a: Map) -> None:
@@ -281,11 +302,11 @@ def test_proxy_serves_viser_and_relays_the_websocket(scene: SceneServer, map_a: 
     scene.update_cop((0.0, -1.5, 0.3), [[0.0, -1.5], [1.0, -1.0], [2.0, 0.0]],
                      [[0.0, -1.5], [2.0, -2.3], [2.0, -0.7]])
     with TestClient(proxied_app(scene)) as client:
-        page = client.get(f"/viser/?token={GOOD}")
+        page = client.get(f"/viser/?ticket={GOOD}")
         assert page.status_code == 200
         assert "<title>Viser</title>" in page.text
         cookie = page.headers["set-cookie"]
-        assert f"{TOKEN_COOKIE}={GOOD}" in cookie and "HttpOnly" in cookie
+        assert f"{SCENE_COOKIE}={COOKIE}" in cookie and "HttpOnly" in cookie
         assert "SameSite=Strict" in cookie and "Path=/viser" in cookie
         assert client.get("/viser/").status_code == 200  # the cookie alone now suffices
         with pytest.raises(WebSocketDenialResponse) as denied:  # cross-site page: refused
@@ -310,9 +331,10 @@ def test_truth_only_on_the_experimenters_scene(map_a: Map, show_truth: bool) -> 
         for n in range(10):
             s.update_truth((-3.0 + 0.3 * n, -1.5))
         s.update_truth(None)
-        with TestClient(proxied_app(s)) as client, client.websocket_connect(
-                f"/viser/?token={GOOD}", subprotocols=[SUBPROTOCOL]) as ws:
-            names = node_names(replay(ws.receive_bytes))
+        with TestClient(proxied_app(s)) as client:
+            client.cookies.set(SCENE_COOKIE, COOKIE)
+            with client.websocket_connect("/viser/", subprotocols=[SUBPROTOCOL]) as ws:
+                names = node_names(replay(ws.receive_bytes))
     truth = {n for n in names if n.startswith("/truth")}
     if show_truth:
         assert s.truth_draws == 11 and {"/truth/robber", "/truth/track"} <= truth
@@ -350,7 +372,7 @@ def test_uvicorn_proxy_end_to_end(served: int) -> None:
                 pass
         assert refused.value.response.status_code == 401
         async with ws_connect(f"ws://{base}/viser", subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
-                              additional_headers={"cookie": f"{TOKEN_COOKIE}={GOOD}"},
+                              additional_headers={"cookie": f"{SCENE_COOKIE}={COOKIE}"},
                               max_size=None) as ws:
             assert ws.subprotocol == SUBPROTOCOL
             msgs: list[dict[str, Any]] = []
@@ -381,7 +403,7 @@ def test_browser_renders_the_proxied_scene(served: int, scene: SceneServer, map_
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=flags)
         page = browser.new_page(viewport={"width": 800, "height": 600})
-        page.goto(f"http://127.0.0.1:{served}/viser/?token={GOOD}")
+        page.goto(f"http://127.0.0.1:{served}/viser/?ticket={GOOD}")
         # Scene labels are drawn in the canvas; the scene tree panel is DOM text, and it
         # lists /belief only once the replay over the proxied WebSocket has arrived.
         page.get_by_text("/belief").first.wait_for(timeout=30_000)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP, OP_H, OP_ID, free_port, settings, wait_for
 
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
@@ -29,14 +29,18 @@ def env(tmp_path: Path) -> Iterator[tuple[TestClient, int]]:
 
 
 def _session(c: TestClient, condition: str = "both") -> str:
-    r = c.post("/api/sessions", json={"map": "mapA", "condition": condition}, headers=EX_H)
+    r = c.post("/api/sessions", json={"map": "mapA", "condition": condition,
+                                      "operators": [OP_ID]}, headers=EX_H)
     assert r.status_code == 201, r.text
     return str(r.json()["id"])
 
 
-def test_health_needs_no_token_and_reports_parts(env: tuple[TestClient, int]) -> None:
+def test_health_says_up_without_a_token_and_parts_with_one(env: tuple[TestClient, int]) -> None:
     c, _ = env
-    body = c.get("/api/health").json()
+    assert c.get("/api/health").json() == {"status": "ok"}
+    assert c.get("/api/health", headers={"Authorization": "Bearer nope"}).json() == {
+        "status": "ok"}
+    body = c.get("/api/health", headers=OP_H).json()
     assert body["status"] == "ok" and body["database"] == "ok" and body["zenoh"] == "ok"
     assert body["robots"] == []
 
@@ -54,8 +58,10 @@ def test_missing_or_wrong_token_is_refused(env: tuple[TestClient, int],
 
 def test_roles(env: tuple[TestClient, int]) -> None:
     c, _ = env
-    assert c.get("/api/whoami", headers=OP_H).json() == {"role": "operator"}
-    assert c.get("/api/whoami", headers=EX_H).json() == {"role": "experimenter"}
+    assert c.get("/api/whoami", headers=OP_H).json() == {"role": "operator",
+                                                         "operator_id": OP_ID}
+    assert c.get("/api/whoami", headers=EX_H).json() == {"role": "experimenter",
+                                                         "operator_id": None}
     r = c.post("/api/sessions", json={"map": "mapA", "condition": "both"}, headers=OP_H)
     assert r.status_code == 403
     sid = _session(c)
@@ -68,13 +74,20 @@ def test_websocket_refuses_bad_token(env: tuple[TestClient, int]) -> None:
 
     c, _ = env
     sid = _session(c)
-    for query in ("", "?token=wrong"):
+    ticket = c.post(f"/api/sessions/{sid}/ws-ticket", headers=OP_H).json()["ticket"]
+    for query in ("", "?token=wrong", f"?token={OP}", "?ticket=wrong"):
         with pytest.raises(WebSocketDisconnect) as err, \
                 c.websocket_connect(f"/api/sessions/{sid}/ws{query}") as ws:
             ws.receive_json()
-        assert err.value.code == 1008
-    with c.websocket_connect(f"/api/sessions/{sid}/ws?token={OP}") as ws:
+        assert err.value.code == 1008, query
+    with c.websocket_connect(f"/api/sessions/{sid}/ws?ticket={ticket}") as ws:
         assert ws.receive_json()["type"] == "status"
+    with pytest.raises(WebSocketDisconnect) as err, \
+            c.websocket_connect(f"/api/sessions/{sid}/ws?ticket={ticket}") as ws:
+        ws.receive_json()  # a ticket works once
+    assert err.value.code == 1008
+    with c.websocket_connect(f"/api/sessions/{sid}/ws", headers=OP_H) as ws:
+        assert ws.receive_json()["type"] == "status"  # non-browser clients: the header
 
 
 def test_maps(env: tuple[TestClient, int]) -> None:
@@ -193,7 +206,7 @@ def test_malformed_zenoh_messages_are_counted_not_fatal(env: tuple[TestClient, i
         zs.put(wire.odom_key("lab", "cop1"), wire.encode(good))
 
         def counted() -> dict[str, object] | None:
-            h = c.get("/api/health").json()
+            h = c.get("/api/health", headers=OP_H).json()
             w = h["wire"]
             return h if sum(w["rejected"].values()) >= n_bad and w["accepted"] >= 1 else None
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP_H, OP_ID, free_port, settings, wait_for
 
 from maps.model import Map, Pose2D
 from robot_agent.nodes import CopNode, RobberNode
@@ -33,7 +33,8 @@ def env(tmp_path: Path) -> Iterator[tuple[TestClient, zenoh.Session]]:
 
 
 def _start(c: TestClient, condition: str = "both") -> str:
-    sid = c.post("/api/sessions", json={"map": "mapA", "condition": condition},
+    sid = c.post("/api/sessions", json={"map": "mapA", "condition": condition,
+                                        "operators": [OP_ID]},
                  headers=EX_H).json()["id"]
     assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
     return str(sid)
@@ -96,7 +97,7 @@ def test_robot_loss_pauses_and_return_resumes(env: tuple[TestClient, zenoh.Sessi
     seq_paused = c.get(f"/api/sessions/{sid}/belief", headers=OP_H).json()["seq"]
     last = c.get(f"/api/sessions/{sid}/events", headers=OP_H).json()[-1]
     assert last["kind"] in ("robot_lost", "belief_summary", "odometry", "waypoint")
-    health = c.get("/api/health").json()
+    health = c.get("/api/health", headers=OP_H).json()
     assert {"id": "cop1", "role": "cop", "alive": False} in health["robots"]
     back = CopNode(zs, "lab", "cop1", map_a, np.random.default_rng(2),
                    start=Pose2D(2.0, 0.25, 0.0)).start()

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP_H, OP_ID, free_port, settings, wait_for
 
 from maps.model import Map
 from policies.mixtures.gaussian import moments
@@ -96,12 +96,13 @@ def test_live_session_sends_the_solved_hierarchys_plan(tmp_path: Path, map_a: Ma
             def cop_known() -> bool:
                 # Re-sent at each poll: a put before the peers have linked is dropped.
                 cop.publish_odometry(1.0)
-                robots = c.get("/api/health").json()["robots"]
+                robots = c.get("/api/health", headers=EX_H).json()["robots"]
                 return {"id": ROBOT, "role": "cop", "alive": True} in robots
 
             wait_for(cop_known, what="the server to see the cop's token and odometry",
                      poll_s=0.1)
-            r = c.post("/api/sessions", json={"map": "mapA", "condition": "both"},
+            r = c.post("/api/sessions", json={"map": "mapA", "condition": "both",
+                                              "operators": [OP_ID]},
                        headers=EX_H)
             assert r.status_code == 201, r.text
             sid = str(r.json()["id"])

@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from test_server_support import EX, EX_H, OP, OP_H, free_port, wait_for
+from test_server_support import EX, EX_H, OP, OP_H, OP_ID, free_port, wait_for
 
 from maps.model import Map
 from policies.belief.codebook import Codebook
@@ -62,7 +62,7 @@ def test_sigkill_loses_nothing_acknowledged_and_belief_is_rebuilt(tmp_path: Path
     base = f"http://127.0.0.1:{port}/api"
     acked: dict[int, str] = {}
     with server(tmp_path, port, rate_hz=4.0) as proc, httpx.Client(base_url=base) as c:
-        sid = c.post("/sessions", json={"map": "mapA", "condition": "both"},
+        sid = c.post("/sessions", json={"map": "mapA", "condition": "both", "operators": [OP_ID]},
                      headers=EX_H).json()["id"]
         c.post(f"/sessions/{sid}/start", headers=EX_H)
         for ref, positive in (("kitchen", False), ("desk", True)):
@@ -127,7 +127,7 @@ def test_a_robot_not_back_after_a_restart_is_marked_lost(tmp_path: Path) -> None
     port = free_port()
     base = f"http://127.0.0.1:{port}/api"
     with server(tmp_path, port, rate_hz=2.0) as proc, httpx.Client(base_url=base) as c:
-        sid = c.post("/sessions", json={"map": "mapA", "condition": "both"},
+        sid = c.post("/sessions", json={"map": "mapA", "condition": "both", "operators": [OP_ID]},
                      headers=EX_H).json()["id"]
         c.post(f"/sessions/{sid}/start", headers=EX_H)
         assert c.get(f"/sessions/{sid}", headers=OP_H).json()["status"] == "running"

@@ -8,12 +8,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 
+from server.auth import operator_id
 from server.settings import Settings
 
 T = TypeVar("T")
 OP, EX = "op-token-1", "ex-token-1"
 OP_H = {"Authorization": f"Bearer {OP}"}
 EX_H = {"Authorization": f"Bearer {EX}"}
+OP_ID = operator_id(OP)  # what grants name: sessions the tests create grant it
 
 
 def free_port() -> int:

@@ -16,12 +16,12 @@ import zenoh
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 from test_scene import SUBPROTOCOL, node_names, replay
-from test_server_support import EX, EX_H, OP, free_port, settings, wait_for
+from test_server_support import EX, EX_H, OP, OP_ID, free_port, settings, wait_for
 
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
 from server.app import create_app
-from server.scene_proxy import TOKEN_COOKIE
+from server.scene_proxy import SCENE_COOKIE
 
 Env = tuple[TestClient, zenoh.Session]
 
@@ -40,35 +40,64 @@ def _scenes(c: TestClient) -> tuple[Any, Any]:
     return state.scene, state.scene_exp
 
 
-def _started(c: TestClient) -> str:
-    sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both"},
-                 headers=EX_H).json()["id"]
+def _started(c: TestClient, robot_id: str = "cop1") -> str:
+    sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both", "robot_id": robot_id,
+                                        "operators": [OP_ID]}, headers=EX_H).json()["id"]
     assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
     return str(sid)
 
 
+def _ticket(c: TestClient, token: str, scene: str = "operator") -> str:
+    r = c.post(f"/api/scene-ticket?scene={scene}", headers={"Authorization": f"Bearer {token}"})
+    assert r.status_code == 200, r.text
+    return str(r.json()["ticket"])
+
+
+def _cookie(c: TestClient, path: str, token: str) -> str:
+    """The scene cookie a browser gets for ``path`` by loading it with a fresh ticket."""
+    scene = "experimenter" if "exp" in path else "operator"
+    c.cookies.clear()
+    page = c.get(f"{path}?ticket={_ticket(c, token, scene)}")
+    assert page.status_code == 200, page.text
+    return str(c.cookies[SCENE_COOKIE])
+
+
 def _names(c: TestClient, path: str, token: str) -> set[str]:
     """Scene nodes a browser on ``path`` receives (the page's WebSocket, cookie-authenticated)."""
+    cookie = _cookie(c, path.rstrip("/") + "/", token)
     c.cookies.clear()
-    c.cookies.set(TOKEN_COOKIE, token)
+    c.cookies.set(SCENE_COOKIE, cookie)
     with c.websocket_connect(path, subprotocols=[SUBPROTOCOL]) as ws:
         return node_names(replay(ws.receive_bytes))
 
 
-def test_scenes_need_the_right_token(env: Env) -> None:
+def test_scenes_need_the_right_ticket(env: Env) -> None:
     c, _ = env
     assert c.get("/viser/").status_code == 401
-    assert c.get("/viser/?token=nope").status_code == 403
+    assert c.get("/viser/?ticket=nope").status_code == 403
+    assert c.get(f"/viser/?token={OP}").status_code == 401  # a token in the URL is no credential
     assert c.get("/viser-exp/").status_code == 401
-    assert c.get(f"/viser-exp/?token={OP}").status_code == 403  # operators: no truth
+    ex = {"Authorization": f"Bearer {OP}"}
+    assert c.post("/api/scene-ticket?scene=experimenter", headers=ex).status_code == 403
+    assert c.post("/api/scene-ticket").status_code == 401
+    # A ticket is for one scene, and works once.
+    op_ticket = _ticket(c, OP)
+    assert c.get(f"/viser-exp/?ticket={op_ticket}").status_code == 403  # operators: no truth
+    op_ticket = _ticket(c, OP)
+    assert c.get(f"/viser/?ticket={op_ticket}").status_code == 200
+    c.cookies.clear()
+    assert c.get(f"/viser/?ticket={op_ticket}").status_code == 403  # used
     for path, token in (("/viser/", OP), ("/viser/", EX), ("/viser-exp/", EX)):
         c.cookies.clear()
-        page = c.get(f"{path}?token={token}")
+        scene = "experimenter" if "exp" in path else "operator"
+        page = c.get(f"{path}?ticket={_ticket(c, token, scene)}")
         assert page.status_code == 200, (path, token)
         assert "<title>Viser</title>" in page.text
+        assert token not in page.headers.get("set-cookie", "")  # the cookie is not the token
     # The WebSocket the page opens: an operator's cookie cannot reach the experimenter's scene.
+    cookie = _cookie(c, "/viser/", OP)
     c.cookies.clear()
-    c.cookies.set(TOKEN_COOKIE, OP)
+    c.cookies.set(SCENE_COOKIE, cookie)
     with pytest.raises(WebSocketDenialResponse) as denied, \
             c.websocket_connect("/viser-exp", subprotocols=[SUBPROTOCOL]):
         pass
@@ -77,16 +106,16 @@ def test_scenes_need_the_right_token(env: Env) -> None:
 
 def test_health_lists_paths_not_ports(env: Env) -> None:
     c, _ = env
-    body = c.get("/api/health").json()
+    body = c.get("/api/health", headers=EX_H).json()
     assert body["viser"] == {"operator": "/viser/", "experimenter": "/viser-exp/"}
     assert body["viser_port"] is None  # raw loopback ports skip the token check
 
 
 def test_health_without_scenes(tmp_path: Path) -> None:
     with TestClient(create_app(settings(tmp_path, free_port(), viser_enabled=False))) as c:
-        body = c.get("/api/health").json()
+        body = c.get("/api/health", headers=EX_H).json()
         assert body["viser"] is None and body["viser_port"] is None
-        assert c.get(f"/viser/?token={OP}").status_code == 404  # nothing mounted
+        assert c.get("/viser/?ticket=x").status_code == 404  # nothing mounted
 
 
 def test_session_steps_feed_both_scenes(env: Env) -> None:
@@ -114,7 +143,7 @@ def test_latest_started_running_session_drives(env: Env) -> None:
     manager = c.app.state.manager  # type: ignore[attr-defined]
     assert manager.scene_driver() is None  # nothing running yet
     first = _started(c)
-    second = _started(c)
+    second = _started(c, "cop2")  # one running session per robot
     assert manager.scene_driver().id == second
     assert c.post(f"/api/sessions/{second}/stop", headers=EX_H).status_code == 200
     assert manager.scene_driver().id == first

@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from test_server_support import free_port, wait_for
+from test_server_support import OP_ID, free_port, wait_for
 
 app_mod = pytest.importorskip("server.app", reason="server.app not available")
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
@@ -33,6 +33,7 @@ from maps import bundled_map_path  # noqa: E402
 from maps.loader import load_map  # noqa: E402
 from robot_agent.nodes import CameraNode, CopNode, RobberNode  # noqa: E402
 from robot_agent.zenoh_config import ZenohSettings  # noqa: E402
+from server.http_guard import uvicorn_config  # noqa: E402
 from server.settings import Settings  # noqa: E402
 from server.store import EventStore  # noqa: E402
 
@@ -54,8 +55,8 @@ class LiveServer:
 
     def start(self) -> LiveServer:
         app = app_mod.create_app(self.settings)
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.settings.port,
-                                log_level="warning", timeout_graceful_shutdown=2)
+        config = uvicorn_config(app, self.settings, log_level="warning",
+                                timeout_graceful_shutdown=2)
         self.server = server = uvicorn.Server(config)
         self.thread = threading.Thread(target=server.run, name="cnr-test-uvicorn", daemon=True)
         self.thread.start()
@@ -91,7 +92,10 @@ class Stack:
     sessions: list[str] = field(default_factory=list)
 
     def new_session(self, condition: str = "both") -> str:
-        r = self.api.post("/sessions", json={"map": "mapA", "condition": condition})
+        for old in self.sessions:  # one running session per robot: the earlier ones stop
+            self.api.post(f"/sessions/{old}/stop")
+        r = self.api.post("/sessions", json={"map": "mapA", "condition": condition,
+                                             "operators": [OP_ID]})
         assert r.status_code == 201, r.text
         sid = r.json()["id"]
         assert self.api.post(f"/sessions/{sid}/start").status_code == 200
@@ -165,7 +169,7 @@ def browser_tab(stack: Stack) -> Iterator[Tab]:
 
 
 def open_panel(stack: Stack, tab: Tab, sid: str, defer_captures: bool = True) -> Any:
-    """Log in with ``?token=`` (as the demo prints) and pick the session on the index page.
+    """Log in with ``#token=`` (as the demo prints) and pick the session on the index page.
 
     The simulated cop reports the robber whenever it sees it, and the capture dialog is modal:
     with ``defer_captures`` the panel answers it with Escape ("not now", the detection stays
@@ -175,7 +179,7 @@ def open_panel(stack: Stack, tab: Tab, sid: str, defer_captures: bool = True) ->
     if defer_captures:
         page.add_locator_handler(page.locator("dialog.capture[open]"),
                                  lambda: page.keyboard.press("Escape"))
-    page.goto(f"/?token={OP}")
+    page.goto(f"/#token={OP}")
     page.locator(f'tr[data-session="{sid}"] a').click()
     page.wait_for_url(f"**/operator.html?session={sid}")
     page.wait_for_function("() => window.cnrPanel && window.cnrPanel.map.heatmap !== null"

@@ -1,4 +1,4 @@
-"""Health (no auth), who am I, and the maps."""
+"""Health (up/down without a token, the parts with one), who am I, the operators, the maps."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from fastapi import APIRouter, HTTPException, Request
 
 from maps.model import Map
 from robot_agent.wire import camera_id_for
-from server.auth import User
+from server.auth import Caller, Experimenter, Role, User, bearer, operator_id, principal_of
 from server.routers.deps import Manager
-from server.schemas import Health, MapSummary
+from server.schemas import Health, HealthBrief, MapSummary
 
 router = APIRouter(tags=["health", "maps"])
 
@@ -22,8 +22,10 @@ class HealthOut(Health):
     viser: dict[str, str] | None = None
 
 
-@router.get("/health", response_model=HealthOut)
+@router.get("/health", response_model=HealthOut | HealthBrief)
 def health(request: Request) -> dict[str, Any]:
+    """Without a valid token only ``status`` (its size must not grow with what robots send);
+    with one, the parts too."""
     state = request.app.state
     try:
         state.store.last_seq("__health__")
@@ -38,14 +40,23 @@ def health(request: Request) -> dict[str, Any]:
         {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
     ]
     ok = database == "ok" and zenoh == "ok"
+    if principal_of(state.tokens, bearer(request)) is None:
+        return {"status": "ok" if ok else "degraded"}
     return {"status": "ok" if ok else "degraded", "database": database, "zenoh": zenoh,
             "robots": robots, "viser_port": None, "viser": getattr(state, "scene_paths", None),
             "wire": {} if bridge is None else bridge.stats.snapshot()}
 
 
 @router.get("/whoami")
-def whoami(role: User) -> dict[str, str]:
-    return {"role": role.value}
+def whoami(who: Caller) -> dict[str, str | None]:
+    return {"role": who.role.value, "operator_id": who.operator_id}
+
+
+@router.get("/operators")
+def operators(request: Request, _: Experimenter) -> list[dict[str, str]]:
+    """The configured operator tokens by their public ids (what grants name)."""
+    return [{"id": operator_id(t)} for t, role in request.app.state.tokens.items()
+            if role == Role.OPERATOR.value]
 
 
 @router.get("/maps", response_model=list[MapSummary])

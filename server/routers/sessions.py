@@ -9,14 +9,14 @@ import zipfile
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 
 from robot_agent.wire import camera_id_for
-from server.auth import Experimenter, User
+from server.auth import Caller, Experimenter, Grants, User, operator_id
 from server.event_payloads import Condition
 from server.export import FORMATS, ExportFormat, export_session
 from server.routers.deps import Manager, Session
-from server.schemas import BeliefOut, CameraOut, SessionCreate, SessionOut
+from server.schemas import BeliefOut, CameraOut, GrantIn, GrantsOut, SessionCreate, SessionOut
 from server.sessions import LiveSession
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
@@ -33,15 +33,34 @@ def session_json(s: LiveSession) -> dict[str, Any]:
     }
 
 
+def _grants(request: Request) -> Grants:
+    grants: Grants = request.app.state.grants
+    return grants
+
+
+def _known_operator(request: Request, op_id: str, field: str) -> str:
+    known = {operator_id(t) for t, role in request.app.state.tokens.items() if role == "operator"}
+    if op_id not in known:
+        raise HTTPException(422, f"{field}: no configured operator token has id {op_id!r} "
+                                 "(GET /api/operators lists them)")
+    return op_id
+
+
 @router.post("", response_model=SessionOut, status_code=201)
-def create_session(body: SessionCreate, _: Experimenter, manager: Manager) -> dict[str, Any]:
+def create_session(request: Request, body: SessionCreate, _: Experimenter,
+                   manager: Manager) -> dict[str, Any]:
+    ops = [_known_operator(request, o, f"operators[{i}]") for i, o in enumerate(body.operators)]
     live = manager.create(body.map, Condition(body.condition), body.robot_id, body.rate_hz)
+    for o in ops:
+        _grants(request).grant(live.id, o, time.time())
     return session_json(live)
 
 
 @router.get("", response_model=list[SessionOut])
-def list_sessions(_: User, manager: Manager) -> list[dict[str, Any]]:
-    return [session_json(s) for s in manager.all()]
+def list_sessions(request: Request, who: Caller, manager: Manager) -> list[dict[str, Any]]:
+    """Every session for experimenters; the sessions granted to an operator for operators."""
+    grants = _grants(request)
+    return [session_json(s) for s in manager.all() if grants.allows(who, s.id)]
 
 
 @router.get("/{session_id}", response_model=SessionOut)
@@ -50,9 +69,23 @@ def get_session(session: Session, _: User) -> dict[str, Any]:
 
 
 @router.post("/{session_id}/start", response_model=SessionOut)
-def start_session(session: Session, _: Experimenter) -> dict[str, Any]:
-    session.start()
+def start_session(session: Session, _: Experimenter, manager: Manager) -> dict[str, Any]:
+    manager.start(session)  # 409 if another session already drives this robot
     return session_json(session)
+
+
+@router.get("/{session_id}/operators", response_model=GrantsOut)
+def session_operators(request: Request, session: Session, _: Experimenter) -> dict[str, Any]:
+    return {"session": session.id, "operators": _grants(request).of(session.id)}
+
+
+@router.post("/{session_id}/operators", response_model=GrantsOut)
+def grant_operator(request: Request, session: Session, body: GrantIn,
+                   _: Experimenter) -> dict[str, Any]:
+    """Let an operator token (by its id, see GET /api/operators) act on this session."""
+    op = _known_operator(request, body.operator, "operator")
+    return {"session": session.id, "operators": _grants(request).grant(session.id, op,
+                                                                         time.time())}
 
 
 @router.post("/{session_id}/stop", response_model=SessionOut)

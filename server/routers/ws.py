@@ -1,4 +1,8 @@
-"""``WS /api/sessions/{id}/ws?token=``: belief, questions, robots, events and status, pushed.
+"""``WS /api/sessions/{id}/ws?ticket=``: belief, questions, robots, events and status, pushed.
+
+Authenticated by a one-time ticket (``POST /api/sessions/{id}/ws-ticket``) or, for clients
+that can send headers, ``Authorization: Bearer``; never by a token in the URL (it would be
+written to access logs).
 
 Belief messages go out at most ``MAX_BELIEF_HZ``; other state messages carry only the latest.
 """
@@ -10,7 +14,7 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.auth import role_of
+from server.auth import Principal, bearer, principal_of
 from server.store_schema import UnknownSession
 
 router = APIRouter(tags=["websocket"])
@@ -20,10 +24,20 @@ MAX_BELIEF_HZ = 5.0
 @router.websocket("/sessions/{session_id}/ws")
 async def session_ws(websocket: WebSocket, session_id: str) -> None:
     app = websocket.app
-    role = role_of(app.state.tokens, websocket.query_params.get("token"))
-    if role is None:
-        await websocket.close(code=1008, reason="missing or wrong token")
+    who: Principal | None = None
+    ticket = websocket.query_params.get("ticket")
+    if ticket is not None:
+        held = app.state.ws_tickets.redeem(ticket)
+        who = held[0] if held is not None and held[1] == session_id else None
+    else:
+        who = principal_of(app.state.tokens, bearer(websocket))
+    if who is None:
+        await websocket.close(code=1008, reason="missing, used or expired ticket, or wrong token")
         return
+    if not app.state.grants.allows(who, session_id):
+        await websocket.close(code=1008, reason=f"not granted session {session_id!r}")
+        return
+    role = who.role
     try:
         session = await asyncio.to_thread(app.state.manager.get, session_id)
     except UnknownSession:

@@ -21,17 +21,32 @@ export function clearToken() {
   sessionStorage.removeItem(TOKEN_KEY);
 }
 
-/** Take `?token=` from the URL (what `cnr demo` prints), store it and drop it from the URL. */
+/**
+ * Take `#token=` (what `cnr demo` prints: a fragment never reaches the server, so no log holds
+ * it) or a legacy `?token=` from the URL, store it and drop it from the URL.
+ */
 export function tokenFromUrl() {
   const url = new URL(location.href);
-  const token = url.searchParams.get("token");
+  const hash = new URLSearchParams(url.hash.replace(/^#/, ""));
+  const token = hash.get("token") || url.searchParams.get("token");
   if (token) {
     setToken(token);
     url.searchParams.delete("token");
-    history.replaceState(null, "", url.pathname + url.search + url.hash);
+    hash.delete("token");
+    const rest = hash.toString();
+    history.replaceState(null, "", url.pathname + url.search + (rest ? `#${rest}` : ""));
   }
   return getToken();
 }
+
+/** A fresh Idempotency-Key (crypto.randomUUID needs a secure context; this does not). */
+export function newIdemKey() {
+  const b = crypto.getRandomValues(new Uint8Array(16));
+  return Array.from(b, (x) => x.toString(16).padStart(2, "0")).join("");
+}
+
+/** Delays before the retries of an idempotent POST that got no answer (or a 503). */
+export const RETRY_DELAYS_MS = [500, 1500, 4000];
 
 /** No token: back to the login page, remembering where we were. */
 export function requireToken() {
@@ -55,23 +70,33 @@ function detailText(body, status) {
 }
 
 /**
- * `api("/sessions")` -> parsed JSON. Options: method, body (JSON), raw (the Response).
+ * `api("/sessions")` -> parsed JSON. Options: method, body (JSON), raw (the Response),
+ * idempotent (a human input: sent with one Idempotency-Key, and retried with that same key
+ * when no answer came back or the server was busy, so a retry never records it twice).
  * Throws ApiError(status, message); status 0 means the server could not be reached.
  */
-export async function api(path, { method = "GET", body, raw = false } = {}) {
+export async function api(path, { method = "GET", body, raw = false, idempotent = false } = {}) {
   const headers = { Accept: "application/json" };
   const token = getToken();
   if (token) headers.Authorization = `Bearer ${token}`;
+  if (idempotent) headers["Idempotency-Key"] = newIdemKey();
   const init = { method, headers, cache: "no-store" };
   if (body !== undefined) {
     headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
   }
   let resp;
-  try {
-    resp = await fetch(`/api${path}`, init);
-  } catch {
-    throw new ApiError(0, "the server cannot be reached");
+  for (let attempt = 0; ; attempt += 1) {
+    const last = !idempotent || attempt >= RETRY_DELAYS_MS.length;
+    try {
+      resp = await fetch(`/api${path}`, init);
+    } catch {
+      if (last) throw new ApiError(0, "the server cannot be reached");
+      await new Promise((r) => setTimeout(r, RETRY_DELAYS_MS[attempt]));
+      continue;
+    }
+    if (resp.status !== 503 || last) break;
+    await new Promise((r) => setTimeout(r, RETRY_DELAYS_MS[attempt]));
   }
   if (!resp.ok) {
     let parsed = null;

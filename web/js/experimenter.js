@@ -46,6 +46,9 @@ class ExperimenterPage {
         in as ${esc(who.role)}. <a href="index.html">Back to the sessions</a>.</p></section>`;
       return;
     }
+    // Operators act only on sessions granted to them: offer every configured one, ticked.
+    const ops = await api("/operators");
+    $("#operator-grants").innerHTML = ops.map((o) => `<label><input type="checkbox" name="operator" value="${esc(o.id)}" checked> ${esc(o.id)}</label>`).join(" ");
     const maps = await api("/maps");
     $("#map-select").innerHTML = maps.map((m) => `<option value="${esc(m.name)}">${esc(m.name)}</option>`).join("");
     $("#create").addEventListener("submit", (ev) => {
@@ -62,7 +65,9 @@ class ExperimenterPage {
 
   async create(form) {
     try {
-      const s = await api("/sessions", { method: "POST", body: { map: form.get("map"), condition: form.get("condition") } });
+      const s = await api("/sessions", {
+        method: "POST", body: { map: form.get("map"), condition: form.get("condition"), operators: form.getAll("operator") },
+      });
       if (form.get("start")) await api(sessionPath(s.id, "/start"), { method: "POST" });
       $("#create-msg").textContent = `Created session ${s.id} (${s.map}, ${s.condition}).`;
       await this.refresh();

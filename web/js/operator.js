@@ -102,9 +102,14 @@ class OperatorPage {
         for (const p of document.querySelectorAll("[data-pane]")) p.classList.toggle("hidden", p.dataset.pane !== which);
         const pane = document.querySelector("[data-pane=scene]");
         if (which === "scene" && !pane.querySelector("iframe")) {
-          // Loaded only on demand: the 3-D client is heavy and the plan view is enough.
-          const token = encodeURIComponent(sessionStorage.getItem("cnr.token") || "");
-          pane.innerHTML = `<iframe class="viser" title="3-D scene" src="${this.scenePath}?token=${token}"></iframe>`;
+          // Loaded only on demand: the 3-D client is heavy and the plan view is enough. A
+          // one-time ticket, never the token, goes into the iframe's URL (it becomes a cookie).
+          const scene = this.scenePath.includes("viser-exp") ? "experimenter" : "operator";
+          api(`/scene-ticket?scene=${scene}`, { method: "POST" })
+            .then((t) => {
+              pane.innerHTML = `<iframe class="viser" title="3-D scene" src="${this.scenePath}?ticket=${encodeURIComponent(t.ticket)}"></iframe>`;
+            })
+            .catch((err) => showError(err));
         }
       });
     }
@@ -235,7 +240,7 @@ class OperatorPage {
   async answer(q, a) {
     try {
       return await api(sessionPath(this.id, `/questions/${encodeURIComponent(q.id)}/answer`), {
-        method: "POST", body: { answer: a },
+        method: "POST", body: { answer: a }, idempotent: true,
       });
     } catch (err) {
       showError(err);
@@ -244,13 +249,13 @@ class OperatorPage {
   }
 
   async push(v) {
-    return api(sessionPath(this.id, "/statements"), { method: "POST", body: v });
+    return api(sessionPath(this.id, "/statements"), { method: "POST", body: v, idempotent: true });
   }
 
   async decide(d, confirm) {
     try {
       const out = await api(sessionPath(this.id, `/detections/${d.seq}/${confirm ? "confirm" : "reject"}`), {
-        method: "POST",
+        method: "POST", idempotent: true,
       });
       await this.refreshSession();
       return out;

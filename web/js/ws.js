@@ -1,10 +1,12 @@
 // Live feed: one WebSocket per session page, reconnecting with exponential backoff.
-import { getToken } from "./api.js";
+import { api, ApiError, sessionPath } from "./api.js";
 
 /**
  * new LiveSocket(sessionId, {onMessage, onState, onOpen}).start()
  * States: "connecting", "connected", "reconnecting" (waiting to retry), "closed" (by us),
- * "refused" (the server closed with 1008: wrong token or unknown session; no retry).
+ * "refused" (the server closed with 1008, or refused the ticket with 401/403/404; no retry).
+ * Each connection first gets a one-time ticket (POST .../ws-ticket with the bearer token):
+ * the token itself never goes into the WebSocket URL, which servers log.
  * Delay after the n-th failure: min(maxDelayMs, minDelayMs * 2^n), +-20 % jitter so that
  * several operators do not reconnect in lockstep after a server restart.
  */
@@ -24,11 +26,10 @@ export class LiveSocket {
     this.retryAt = null;
   }
 
-  url() {
+  url(ticket) {
     const proto = location.protocol === "https:" ? "wss" : "ws";
-    const token = encodeURIComponent(getToken() || "");
     const id = encodeURIComponent(this.sessionId);
-    return `${proto}://${location.host}/api/sessions/${id}/ws?token=${token}`;
+    return `${proto}://${location.host}/api/sessions/${id}/ws?ticket=${encodeURIComponent(ticket)}`;
   }
 
   setState(state) {
@@ -42,13 +43,28 @@ export class LiveSocket {
     return this;
   }
 
-  connect() {
+  async connect() {
     clearTimeout(this.timer);
     this.timer = null;
     this.setState("connecting");
+    let ticket;
+    try {
+      ticket = (await api(sessionPath(this.sessionId, "/ws-ticket"), { method: "POST" })).ticket;
+    } catch (err) {
+      if (this.closed) return;
+      if (err instanceof ApiError && [401, 403, 404].includes(err.status)) {
+        this.closed = true;
+        this.lastClose = { code: 1008, reason: err.message };
+        this.setState("refused");
+        return;
+      }
+      this.scheduleRetry();
+      return;
+    }
+    if (this.closed) return;
     let ws;
     try {
-      ws = new WebSocket(this.url());
+      ws = new WebSocket(this.url(ticket));
     } catch {
       this.scheduleRetry();
       return;
