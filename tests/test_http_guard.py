@@ -180,12 +180,12 @@ def test_no_credential_in_the_access_log(tmp_path: Path) -> None:
                 scene_ticket = c.post("/api/scene-ticket", headers=OP_H).json()["ticket"]
                 c.get(f"/viser/?ticket={scene_ticket}")
 
-            async def ws() -> str:
-                async with ws_connect(f"ws://127.0.0.1:{port}/api/sessions/{sid}/ws"
-                                      f"?ticket={ticket}") as w:
+            async def ws(url: str) -> str:
+                async with ws_connect(url) as w:
                     return str(await asyncio.wait_for(w.recv(), 10.0))
 
-            assert '"status"' in asyncio.run(ws())
+            url = f"ws://127.0.0.1:{port}/api/sessions/{sid}/ws?ticket={ticket}"
+            assert '"status"' in asyncio.run(ws(url))
             wait_for(lambda: any("ws-ticket" in line for line in lines), what="access log")
     finally:
         access.removeHandler(handler)

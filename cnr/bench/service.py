@@ -74,6 +74,7 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
     from fastapi.testclient import TestClient
 
     from server.app import create_app
+    from server.auth import operator_id
     from server.settings import Settings
 
     zport = _port()
@@ -88,8 +89,9 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
             for i in range(n_sessions):
                 rid = f"bench{i}"
                 robots.append(BenchRobot(f"tcp/127.0.0.1:{zport}", rid, (4.0, 0.3)))
-                sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both",
-                                                    "robot_id": rid}, headers=hx).json()["id"]
+                sid = c.post("/api/sessions", json={
+                    "map": "mapA", "condition": "both", "robot_id": rid,
+                    "operators": [operator_id(OP)]}, headers=hx).json()["id"]
                 live = app.state.manager.get(sid)
                 live.always_publish = True
                 sessions.append(live)
@@ -128,7 +130,7 @@ def _answers(c: Any, sid: str, seconds: float) -> dict[str, float]:
     h = {"Authorization": f"Bearer {OP}"}
     lat: list[float] = []
     end = time.monotonic() + seconds
-    with c.websocket_connect(f"/api/sessions/{sid}/ws?token={OP}") as ws:
+    with c.websocket_connect(f"/api/sessions/{sid}/ws", headers=h) as ws:
         while time.monotonic() < end:
             qs = c.get(f"/api/sessions/{sid}/questions", headers=h).json()
             if not qs:
