@@ -46,16 +46,26 @@ class GuardedH11Protocol(H11Protocol):
         self._deadline: asyncio.TimerHandle | None = None
         self._reading = False  # waiting for (the rest of) a request: may be evicted
         self._opened = 0.0
+        self._refused = False  # answered 503 at once: what the client sends is discarded
 
     # ---- the cap -----------------------------------------------------------------------------
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         self._opened = self.loop.time()
         if len(self.connections) > self.max_connections and not self._evict_one():
+            # Half-close after the 503 and close a moment later: closing at once, with the
+            # client's request still unread, would reset the connection and lose the 503.
+            self._refused = True
             transport.write(_503)
-            self._close()
+            if transport.can_write_eof():
+                transport.write_eof()
+            self.loop.call_later(1.0, self._close)
             return
         self._arm()
+
+    def data_received(self, data: bytes) -> None:
+        if not self._refused:
+            super().data_received(data)
 
     def _evict_one(self) -> bool:
         stalled = [c for c in self.connections
