@@ -181,7 +181,8 @@ def test_scene_listens_on_loopback_only(scene: SceneServer) -> None:
     addrs = listening_addresses(scene.port)
     # 0100007F is 127.0.0.1 in the kernel's little-endian hex; 0.0.0.0 / :: would be all zeros.
     assert addrs == {"0100007F"}, addrs
-    page = httpx.get(f"http://127.0.0.1:{scene.port}/", timeout=10.0)
+    page = httpx.get(f"http://127.0.0.1:{scene.port}/", headers=scene_key.upstream_headers(),
+                     timeout=10.0)  # without the key: 403 (next tests)
     assert page.status_code == 200 and "<title>Viser</title>" in page.text
 
 
