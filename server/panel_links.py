@@ -10,7 +10,9 @@ PAGES = ("operator", "experimenter")
 
 
 def panel_link(base: str, token: str, session_id: str, page: str = "operator") -> str:
-    """``base/?token=..&session=..&page=..``; ``page`` is one of :data:`PAGES`."""
+    """``base/?session=..&page=..#token=..``; ``page`` is one of :data:`PAGES`. The token
+    rides in the fragment: browsers never send it, so no access log can hold it."""
     if page not in PAGES:
         raise ValueError(f"page: {page!r} is not one of {', '.join(PAGES)}")
-    return f"{base}/?{urlencode({'token': token, 'session': session_id, 'page': page})}"
+    query = urlencode({"session": session_id, "page": page})
+    return f"{base}/?{query}#{urlencode({'token': token})}"
