@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP_H, OP_ID, free_port, settings, wait_for
 
 from maps.generate import generate_map
 from maps.loader import dump_map_yaml
@@ -55,7 +55,8 @@ def test_upload_check_session_and_restart(tmp_path: Path) -> None:
                                                          "solve": False})
         assert clash.status_code == 422 and clash.json()["detail"][0]["field"] == "name"
         assert "office" in {m["name"] for m in c.get("/api/maps", headers=OP_H).json()}
-        r = c.post("/api/sessions", json={"map": "office", "condition": "both"}, headers=EX_H)
+        r = c.post("/api/sessions", json={"map": "office", "condition": "both",
+                                          "operators": [OP_ID]}, headers=EX_H)
         assert r.status_code == 201, r.text
         assert c.post(f"/api/sessions/{r.json()['id']}/start", headers=EX_H).status_code == 200
     assert (cfg.maps_folder / "office.yaml").is_file()

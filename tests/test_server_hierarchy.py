@@ -174,10 +174,11 @@ def test_restart_resumes_from_a_checkpoint_to_the_replayed_belief(
             def cop_known() -> bool:
                 cop.publish_odometry(1.0)
                 return {"id": ROBOT, "role": "cop", "alive": True} in \
-                    c.get("/api/health").json()["robots"]
+                    c.get("/api/health", headers=OP_H).json()["robots"]
 
             wait_for(cop_known, what="the server to see the cop", poll_s=0.1)
-            sid = str(c.post("/api/sessions", json={"map": "mapA", "condition": "both"},
+            sid = str(c.post("/api/sessions", json={"map": "mapA", "condition": "both",
+                                                    "operators": [OP_ID]},
                              headers=EX_H).json()["id"])
             assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
             answered: set[str] = set()

@@ -21,7 +21,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from cnr.bench.serve_process import EX_H, OP_H, ServeProcess
+from cnr.bench.serve_process import EX_H, OP_H, OP_ID, ServeProcess
 
 Progress = Callable[[int, int], None]
 STATEMENTS = [("inside", "kitchen"), ("inside", "study"), ("in front of", "desk"),
@@ -61,7 +61,8 @@ def kill_rounds(work: Path, kills: int, seed: int = 0,
         server.start()
         if not sid:
             with httpx.Client(base_url=server.base, timeout=10.0) as c:
-                sid = c.post("/sessions", json={"map": "mapA", "condition": "push_only"},
+                sid = c.post("/sessions", json={"map": "mapA", "condition": "push_only",
+                                                "operators": [OP_ID]},
                              headers=EX_H).json()["id"]
                 c.post(f"/sessions/{sid}/start", headers=EX_H).raise_for_status()
         stop = threading.Event()

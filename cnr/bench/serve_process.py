@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import subprocess
@@ -14,6 +15,8 @@ import httpx
 OP_TOKEN, EX_TOKEN = "bench-op", "bench-ex"
 OP_H = {"Authorization": f"Bearer {OP_TOKEN}"}
 EX_H = {"Authorization": f"Bearer {EX_TOKEN}"}
+#: The operator's public id (``server.auth.operator_id``), to grant it a session.
+OP_ID = "op-" + hashlib.sha256(OP_TOKEN.encode()).hexdigest()[:12]
 
 
 def free_port() -> int:
