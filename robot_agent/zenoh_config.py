@@ -2,13 +2,16 @@
 
 Default: a peer listening on loopback only, multicast scouting off, so a laptop needs no
 router and nothing is exposed to the network. Real deployments set ``connect`` to a router
-(``tcp/<host>:7447``, ``tls/<host>:7447``), optionally with user/password or TLS.
+(``tcp/<host>:7447``, ``tls/<host>:7447``), optionally with user/password or TLS; the
+accepting side adds an ``access_control`` section (``robot_agent/zenoh_acl.py``), either
+given as a mapping or taken from a Zenoh config file (the router's, for one definition).
 Config values are JSON5 text (``insert_json5("mode", '"peer"')``).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -42,6 +45,8 @@ class ZenohSettings:
     ``usrpwd_dictionary_file`` is for the accepting side (a router or the listening server):
     lines ``user:password``. ``tls_cert``/``tls_key`` are this side's certificate and key (a
     listener needs them; a connector only for mutual TLS, ``tls_mtls=True``).
+    ``access_control`` is a zenoh ``access_control`` section; ``acl_file`` a Zenoh JSON5
+    config file (e.g. the router's) whose ``access_control`` section is used instead.
     """
 
     mode: Mode = "peer"
@@ -55,6 +60,8 @@ class ZenohSettings:
     tls_cert: Path | None = None
     tls_key: Path | None = None
     tls_mtls: bool = False
+    access_control: Mapping[str, Any] | None = field(default=None, repr=False)
+    acl_file: Path | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -71,6 +78,8 @@ class ZenohSettings:
             raise ValueError("tls_cert and tls_key must be given together")
         if self.mode == "client" and not self.connect and not self.multicast_scouting:
             raise ValueError("a client needs a connect endpoint (or multicast scouting)")
+        if self.access_control is not None and self.acl_file is not None:
+            raise ValueError("give access_control or acl_file, not both")
 
     @classmethod
     def server_default(cls, port: int = DEFAULT_PORT) -> ZenohSettings:
@@ -110,14 +119,34 @@ class ZenohSettings:
                 entries["transport/link/tls/connect_private_key"] = str(self.tls_key)
         if self.tls_mtls:
             entries["transport/link/tls/enable_mtls"] = True
+        acl = self.access_control if self.acl_file is None else _acl_of(self.acl_file)
+        if acl is not None:
+            entries["access_control"] = dict(acl)
         return entries
 
     def to_config(self) -> zenoh.Config:
+        """The config; ``ValueError`` names a bad value or ACL file (zenoh's reason kept)."""
         conf = zenoh.Config()
         for key, value in self.as_json5().items():
-            conf.insert_json5(key, json.dumps(value))
+            try:
+                conf.insert_json5(key, json.dumps(value))
+            except zenoh.ZError as err:
+                raise ValueError(f"zenoh config {key}: {err}") from None
         return conf
 
     def open(self) -> zenoh.Session:
         """``zenoh.open(self.to_config())``; use it as a context manager."""
         return zenoh.open(self.to_config())
+
+
+def _acl_of(path: Path) -> dict[str, Any]:
+    """The ``access_control`` section of a Zenoh JSON5 config file, parsed by zenoh itself."""
+    try:
+        text = zenoh.Config.from_file(str(path)).get_json("access_control")
+    except zenoh.ZError as err:
+        raise ValueError(f"acl_file {path}: {err}") from None
+    acl = json.loads(text)
+    if not isinstance(acl, dict) or not acl.get("enabled"):
+        raise ValueError(f"acl_file {path}: no enabled access_control section")
+    acl_dict: dict[str, Any] = acl
+    return acl_dict

@@ -1,0 +1,184 @@
+"""Zenoh access control for a site: who may publish, subscribe and hold tokens on which keys.
+
+One definition (:func:`access_control`) feeds both enforcers: the server's own Zenoh session
+when it is the router robots connect to (``cnr demo``, ``CNR_ZENOH_ACL_FILE``), and ``zenohd``
+in docker-compose (:func:`router_config`, written by ``cnr zenoh-acl``). The section is zenoh
+1.10's ``access_control``: rules (messages, flows, key expressions), subjects (user names of
+``transport/auth/usrpwd`` and TLS certificate common names) and policies joining them, with
+``default_permission: deny``, so a peer that matches no subject (anonymous) gets nothing.
+
+Flows are seen from the enforcing node: *ingress* is what an identity sends to it, *egress*
+what it forwards to that identity. A robot's odometry reaches the server only if the server's
+``declare_subscriber`` may flow toward the robot (egress) and the robot's ``put`` may come in.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from robot_agent import wire
+
+Role = Literal["cop", "robber", "camera"]
+ROLES: tuple[Role, ...] = ("cop", "robber", "camera")
+#: The server's identity when it is a client of a router (docker-compose).
+SERVER_USER = "server"
+#: usrpwd dictionary lines are ``user:password``: neither may hold ``:`` or a line break.
+_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+#: What each role publishes under its own ids (``cnr/<site>/<kind>/<id>/<topic>``).
+PUBLISHES: dict[Role, tuple[str, ...]] = {
+    "cop": ("odom", "detection", "frame"),
+    "robber": ("truth",),
+    "camera": ("frame",),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Identity:
+    """One authenticated agent process: its user name (also its TLS certificate's common
+    name), its role, and the ids it speaks for (a cop's robot id; the cameras it runs)."""
+
+    name: str
+    role: Role
+    ids: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if not _NAME.fullmatch(self.name) or self.name == SERVER_USER:
+            raise ValueError(f"identity name {self.name!r} must be 1-64 of A-Z a-z 0-9 _ . - "
+                             f"and not {SERVER_USER!r}")
+        if self.role not in ROLES:
+            raise ValueError(f"identity {self.name!r}: role must be one of {ROLES}, "
+                             f"got {self.role!r}")
+        object.__setattr__(self, "ids", tuple(self.ids))
+        if not self.ids:
+            raise ValueError(f"identity {self.name!r}: needs at least one id")
+        for ident in self.ids:
+            wire.validate_id(ident, f"identity {self.name!r} id")
+
+    @property
+    def kind(self) -> str:
+        return "camera" if self.role == "camera" else "robot"
+
+    @classmethod
+    def parse(cls, text: str) -> Identity:
+        """``NAME:ROLE[:ID,ID...]`` (ids default to the name), e.g. ``cop1:cop``,
+        ``cameras:camera:study-camera,kitchen-camera``."""
+        parts = text.split(":")
+        if len(parts) not in (2, 3):
+            raise ValueError(f"identity {text!r}: expected NAME:ROLE or NAME:ROLE:ID,ID")
+        ids = tuple(p for p in parts[2].split(",") if p) if len(parts) == 3 else (parts[0],)
+        return cls(parts[0], parts[1], ids)  # type: ignore[arg-type]
+
+
+def _rule(rid: str, messages: list[str], flow: str, keys: Iterable[str]) -> dict[str, Any]:
+    return {"id": rid, "messages": messages, "flows": [flow], "permission": "allow",
+            "key_exprs": sorted(set(keys))}
+
+
+def _subjects(name: str) -> list[dict[str, Any]]:
+    return [{"id": f"{name}-user", "usernames": [name]},
+            {"id": f"{name}-cert", "cert_common_names": [name]}]
+
+
+def access_control(site: str, identities: Iterable[Identity],
+                   server_user: str = SERVER_USER) -> dict[str, Any]:
+    """The ``access_control`` section for ``site``: each identity publishes only its own keys
+    and holds only its own liveliness tokens; a cop reads only its own waypoints; only
+    ``server_user`` publishes waypoints and reads odometry, detections, frames and truth."""
+    wire.validate_id(site, "site")
+    if not _NAME.fullmatch(server_user):
+        raise ValueError(f"server user {server_user!r} must be 1-64 of A-Z a-z 0-9 _ . -")
+    idents = list(identities)
+    names = [i.name for i in idents]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"identity names must be unique, repeated: {', '.join(dup)}")
+    everything = [f"{wire.PREFIX}/{site}/**"]
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for ident in idents:
+        n, kind = ident.name, ident.kind
+        own = [f"{wire.PREFIX}/{site}/{kind}/{i}" for i in ident.ids]
+        mine = [
+            _rule(f"{n}-publish", ["put"], "ingress",
+                  (f"{k}/{t}" for k in own for t in PUBLISHES[ident.role])),
+            _rule(f"{n}-alive", ["liveliness_token"], "ingress", (f"{k}/alive" for k in own)),
+            # The server's subscriptions must reach a peer-mode agent, or it publishes nowhere.
+            _rule(f"{n}-hear-subscribers", ["declare_subscriber",
+                                            "declare_liveliness_subscriber"], "egress", everything),
+        ]
+        if ident.role == "cop":
+            waypoints = [f"{k}/waypoint" for k in own]
+            mine += [_rule(f"{n}-subscribe-waypoints", ["declare_subscriber"], "ingress",
+                           waypoints),
+                     _rule(f"{n}-receive-waypoints", ["put"], "egress", waypoints)]
+        rules += mine
+        subjects += _subjects(n)
+        policies.append({"id": f"{n}-policy", "rules": [r["id"] for r in mine],
+                         "subjects": [s["id"] for s in _subjects(n)]})
+    s = server_user
+    server_rules = [
+        _rule(f"{s}-publish-waypoints", ["put"], "ingress",
+              [f"{wire.PREFIX}/{site}/robot/*/waypoint"]),
+        _rule(f"{s}-subscribe", ["declare_subscriber", "declare_liveliness_subscriber",
+                                 "liveliness_query"], "ingress", everything),
+        _rule(f"{s}-receive", ["put", "liveliness_token", "declare_subscriber", "reply"],
+              "egress", everything),
+    ]
+    rules += server_rules
+    subjects += _subjects(s)
+    policies.append({"id": f"{s}-policy", "rules": [r["id"] for r in server_rules],
+                     "subjects": [x["id"] for x in _subjects(s)]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def router_config(site: str, identities: Iterable[Identity], *,
+                  listen: Iterable[str] = ("tcp/0.0.0.0:7447",),
+                  dictionary_file: str = "/etc/zenoh/credentials.txt") -> dict[str, Any]:
+    """A whole ``zenohd`` configuration: router mode, no multicast scouting, user/password
+    required (``dictionary_file``, lines ``user:password``), and :func:`access_control`."""
+    return {
+        "mode": "router",
+        "listen": {"endpoints": list(listen)},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary_file}}},
+        "access_control": access_control(site, identities),
+    }
+
+
+def write_config(path: Path, config: Mapping[str, Any], comment: str = "") -> Path:
+    """Write ``config`` as JSON (which is JSON5) with ``//`` comment lines on top."""
+    head = "".join(f"// {line}\n" for line in comment.splitlines())
+    path.write_text(head + json.dumps(config, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def new_credentials(names: Iterable[str]) -> dict[str, str]:
+    """A fresh random password for each user name."""
+    out = {}
+    for name in names:
+        if not _NAME.fullmatch(name):
+            raise ValueError(f"user name {name!r} must be 1-64 of A-Z a-z 0-9 _ . -")
+        out[name] = secrets.token_urlsafe(24)
+    return out
+
+
+def write_private(path: Path, text: str) -> Path:
+    """Write ``text`` readable by its owner only (created 0600, never world-readable)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    return path
+
+
+def write_usrpwd_file(path: Path, credentials: Mapping[str, str]) -> Path:
+    """The accepting side's ``transport/auth/usrpwd/dictionary_file``."""
+    return write_private(path, "".join(f"{u}:{p}\n" for u, p in credentials.items()))
