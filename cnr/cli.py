@@ -144,4 +144,8 @@ def replay(
 
 
 def main() -> None:  # pragma: no cover - console-script shim
+    # A process the demo started ends with the demo (CNR_PARENT_FD), even a SIGKILLed one.
+    from robot_agent.parent_watch import watch_parent
+
+    watch_parent()
     app()

@@ -1,7 +1,10 @@
 """``cnr demo``: the server, a simulated cop, robber and cameras on map A, one running session.
 
 The agents are separate processes (``cnr robot``, ``cnr camera``) with their own Zenoh
-sessions, connected to the server's loopback listener. The session starts with the policy
+sessions, connected as clients to the server's loopback listener, which is a Zenoh router
+enforcing this run's access control (``server/demo_zenoh.py``): each agent authenticates
+with its own random password. They end with the demo, even a SIGKILLed one
+(``robot_agent/parent_watch.py``). The session starts with the policy
 cached in the data folder if there is one; otherwise with the fallback planner while ``cnr
 solve`` runs in the background (its progress bar on this terminal), and switches to the
 hierarchical policy when the solved file lands.
@@ -20,6 +23,8 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from robot_agent.parent_watch import ParentPipe
+from server.demo_zenoh import DemoZenoh, make_demo_zenoh
 from server.event_payloads import Condition
 from server.planner import load_hierarchical
 from server.policy_file import default_policy_path
@@ -29,23 +34,32 @@ from server.settings import Settings, split_csv
 CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
 
 
-def agent_commands(settings: Settings) -> list[list[str]]:
-    """The ``cnr robot``/``cnr camera`` command lines of the demo's simulated agents."""
+def agent_endpoint(settings: Settings) -> str:
     listen = split_csv(settings.zenoh_listen)
-    endpoint = (split_csv(settings.zenoh_connect) or listen or ("tcp/127.0.0.1:7447",))[0]
-    common = ["--site", settings.site, "--map", "mapA", "--connect", endpoint]
+    return (split_csv(settings.zenoh_connect) or listen or ("tcp/127.0.0.1:7447",))[0]
+
+
+def agent_commands(settings: Settings) -> list[tuple[str, list[str]]]:
+    """(Zenoh identity, ``cnr robot``/``cnr camera`` command line) of each simulated agent."""
+    common = ["--site", settings.site, "--map", "mapA", "--zenoh-mode", "client",
+              "--connect", agent_endpoint(settings)]
+    cop = settings.default_robot_id
     return [
-        [*CNR, "robot", "--role", "cop", "--id", settings.default_robot_id, *common],
-        [*CNR, "robot", "--role", "robber", "--id", "robber1", "--mode", "goal", "--seed", "3",
-         *common],
-        [*CNR, "camera", *common],
+        (cop, [*CNR, "robot", "--role", "cop", "--id", cop, *common]),
+        ("robber1", [*CNR, "robot", "--role", "robber", "--id", "robber1", "--mode", "goal",
+                     "--seed", "3", *common]),
+        ("cameras", [*CNR, "camera", *common]),
     ]
 
 
-def start_process(cmd: list[str], **kwargs: Any) -> subprocess.Popen[bytes]:
+def start_process(cmd: list[str], parent: ParentPipe, env: dict[str, str] | None = None,
+                  **kwargs: Any) -> subprocess.Popen[bytes]:
     """``cmd`` in a process group of its own, so that :func:`stop_processes` stops what it
-    starts too (``cnr solve``'s worker processes)."""
-    return subprocess.Popen(cmd, start_new_session=True, **kwargs)
+    starts too (``cnr solve``'s worker processes), watching ``parent`` so that the group
+    also ends when the demo dies without stopping it."""
+    child_env = parent.child_env({**os.environ, **(env or {})})
+    return subprocess.Popen(cmd, start_new_session=True, env=child_env,
+                            pass_fds=(parent.read_fd,), **kwargs)
 
 
 def _signal_group(p: subprocess.Popen[bytes], sig: int) -> None:
@@ -66,16 +80,19 @@ def stop_processes(procs: list[subprocess.Popen[bytes]]) -> None:
 
 
 @contextlib.contextmanager
-def agents(settings: Settings) -> Iterator[list[subprocess.Popen[bytes]]]:
-    procs = [start_process(cmd, stdout=subprocess.DEVNULL) for cmd in agent_commands(settings)]
+def agents(settings: Settings, parent: ParentPipe,
+           zenoh: DemoZenoh | None) -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs = [start_process(cmd, parent, zenoh.env(name) if zenoh else None,
+                           stdout=subprocess.DEVNULL)
+             for name, cmd in agent_commands(settings)]
     try:
         yield procs
     finally:
         stop_processes(procs)
 
 
-def _solve_in_background(app: Any, settings: Settings,
-                         stopping: threading.Event) -> subprocess.Popen[bytes] | None:
+def _solve_in_background(app: Any, settings: Settings, stopping: threading.Event,
+                         parent: ParentPipe) -> subprocess.Popen[bytes] | None:
     """Start ``cnr solve`` for map A when no policy is cached; a thread loads its result.
     The process is returned so that the demo can stop it when it stops itself."""
     manager = app.state.manager
@@ -84,7 +101,7 @@ def _solve_in_background(app: Any, settings: Settings,
     if path.is_file():
         return None
     print(f"solving the map A policies into {path} (fallback planner until done)")
-    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)])
+    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)], parent)
 
     def load() -> None:
         code = proc.wait()
@@ -106,14 +123,39 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 
 def run_demo(settings: Settings, solve: bool = True) -> None:
-    """Run until Ctrl-C or SIGTERM; either stops the agents and the solver it started."""
+    """Run until Ctrl-C or SIGTERM; either stops the agents and the solver it started.
+    With ``--zenoh-connect`` (an outside router) access control is that router's; otherwise
+    the server's session is the router, with this run's credentials and ACL."""
+    parent = ParentPipe()
+    zenoh = (None if split_csv(settings.zenoh_connect)
+             else make_demo_zenoh(settings.site, settings.default_robot_id))
+    try:
+        _run_demo(settings, solve, parent, zenoh)
+    finally:
+        if zenoh is not None:
+            zenoh.close()
+        parent.close()
+
+
+def _more_robot_hint(cfg: Settings, zenoh: DemoZenoh) -> str:
+    """How to start one more robot with this run's spare identity (no password printed)."""
+    return (f"  one more robot: env $(cat {zenoh.spare_env_file}) cnr robot --role cop "
+            f"--id {zenoh.spare_robot} --site {cfg.site} --zenoh-mode client "
+            f"--connect {agent_endpoint(cfg)}")
+
+
+def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
+              zenoh: DemoZenoh | None) -> None:
     import uvicorn
 
     from server.app import create_app
 
     operator, experimenter = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
-    cfg = settings.model_copy(update={"operator_tokens": operator,
-                                      "experimenter_tokens": experimenter})
+    update: dict[str, Any] = {"operator_tokens": operator, "experimenter_tokens": experimenter}
+    if zenoh is not None:
+        update.update(zenoh_mode="router", zenoh_usrpwd_file=zenoh.usrpwd_file,
+                      zenoh_acl_file=zenoh.acl_file)
+    cfg = settings.model_copy(update=update)
     app = create_app(cfg)
     server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port,
                                            log_level="warning"))
@@ -150,10 +192,10 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main else None
     stopping = threading.Event()
-    solver = _solve_in_background(app, cfg, stopping) if solve else None
+    solver = _solve_in_background(app, cfg, stopping, parent) if solve else None
     base = f"http://{cfg.host}:{cfg.port}"
     try:
-        with agents(cfg):
+        with agents(cfg, parent, zenoh):
             print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
             print(f"  operator:     {base}/?token={operator}&session={session.id}")
             print(f"  experimenter: {base}/?token={experimenter}&session={session.id}")
@@ -161,6 +203,8 @@ def run_demo(settings: Settings, solve: bool = True) -> None:
                 print(f"  3-D scene:    {base}/viser/?token={operator}")
                 print(f"  with truth:   {base}/viser-exp/?token={experimenter}")
             print(f"  API docs:     {base}/docs   health: {base}/api/health")
+            if zenoh is not None:
+                print(_more_robot_hint(cfg, zenoh))
             print("Ctrl-C to stop.")
             try:
                 served.wait()

@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     zenoh_tls_root_ca: Path | None = None
     zenoh_tls_cert: Path | None = None
     zenoh_tls_key: Path | None = None
+    zenoh_acl_file: Path | None = Field(
+        default=None, description="Zenoh JSON5 config file whose access_control section the "
+        "server's session enforces (e.g. the router's, written by `cnr zenoh-acl`)")
     policy_rate_hz: float = Field(default=2.0, gt=0.0, le=50.0)
     question_refresh_s: float = Field(default=15.0, gt=0.0)
     robot_grace_s: float = Field(
@@ -99,4 +102,5 @@ class Settings(BaseSettings):
             tls_root_ca=self.zenoh_tls_root_ca,
             tls_cert=self.zenoh_tls_cert,
             tls_key=self.zenoh_tls_key,
+            acl_file=self.zenoh_acl_file,
         )

@@ -1,11 +1,15 @@
 """``cnr demo`` as a user runs it: server, simulated agents and the background solver come up,
 and SIGTERM (``kill``, a service manager) stops every process the demo started, the solver's
 workers included, instead of leaving the cop, robber, cameras and solver running on their
-own."""
+own. SIGKILL, which the demo cannot catch, ends them too (each watches the demo's pipe), and
+the agents joined the demo's Zenoh router with this run's credentials: the printed command
+for one more robot works, and no password reaches the log."""
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -99,4 +103,67 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
         for pid in {proc.pid, *children, *_descendants(proc.pid)}:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+        log.close()
+
+
+def _health_robots(port: int) -> set[str]:
+    try:
+        health = httpx.get(f"http://127.0.0.1:{port}/api/health").json()
+    except httpx.TransportError:
+        return set()
+    return {r["id"] for r in health["robots"] if r["alive"]}
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc")
+def test_sigkill_of_the_demo_ends_every_process_it_started(tmp_path: Path) -> None:
+    port = free_port()
+    zenoh_port = wait_for(lambda: (p if (p := free_port()) != port else None), what="a port")
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "demo", "--port", str(port),
+           "--data-dir", str(tmp_path), "--zenoh-listen", endpoint]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("CNR_ZENOH_USER", None), env.pop("CNR_ZENOH_PASSWORD", None)
+    log_path = tmp_path / "demo.log"
+    log = log_path.open("wb")
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+    started: set[int] = set()
+    extra: subprocess.Popen[bytes] | None = None
+    folder: Path | None = None
+    try:
+        def robots_alive() -> bool:
+            assert proc.poll() is None, log_path.read_text()
+            return _health_robots(port) >= {"cop1", "robber1"}
+
+        wait_for(robots_alive, timeout_s=60.0, what="the demo's cop and robber", poll_s=0.2)
+        hint = wait_for(lambda: re.search(r"one more robot: env \$\(cat (\S+)\) cnr robot "
+                                          r"(.*)", log_path.read_text()),
+                        what="the hint for one more robot")
+        env_file = Path(hint.group(1))
+        folder = env_file.parent
+        creds = dict(line.split("=", 1) for line in env_file.read_text().splitlines())
+        assert oct(env_file.stat().st_mode & 0o777) == "0o600"
+        # The printed command, run as printed (with the demo's interpreter for `cnr`).
+        args = hint.group(2).split()
+        assert args[args.index("--connect") + 1] == endpoint
+        extra = subprocess.Popen([*cmd[:3], "robot", *args], env={**env, **creds},
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wait_for(lambda: "cop2" in _health_robots(port), timeout_s=60.0,
+                 what="the extra robot started with the printed command", poll_s=0.2)
+        started = wait_for(lambda: (d if len(d := _descendants(proc.pid)) > 4 else None),
+                           timeout_s=60.0, what="the agents, the solver and its workers")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        wait_for(lambda: not any(_alive(c) for c in started), timeout_s=20.0,
+                 what="every process the SIGKILLed demo started to end", poll_s=0.1)
+        text = log_path.read_text()
+        assert creds["CNR_ZENOH_PASSWORD"] not in text
+    finally:
+        for pid in {proc.pid, *started, *_descendants(proc.pid)}:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        if extra is not None:
+            extra.kill()
+            extra.wait()
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)  # what SIGKILL left: a dead run's
         log.close()
