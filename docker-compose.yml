@@ -2,6 +2,10 @@
 # talking through the router (every Zenoh client has an explicit connect endpoint to it).
 # Real robots and cameras on other machines connect to the router's port 7447 the same way.
 # Tokens: set CNR_OPERATOR_TOKENS / CNR_EXPERIMENTER_TOKENS in the environment or a .env file.
+# Zenoh access control: the router enforces deploy/zenohd.json5 (written by `cnr zenoh-acl`);
+# `cnr zenoh-acl --out deploy/zenohd.json5 --credentials deploy/secrets` makes the router's
+# password file and deploy/secrets/passwords.env: `docker compose --env-file
+# deploy/secrets/passwords.env up` (keep deploy/secrets out of version control).
 x-cnr-image: &cnr-image
   build: .
   image: cnr:latest
@@ -13,6 +17,10 @@ services:
   zenohd:
     image: eclipse/zenoh:1.10.2
     restart: unless-stopped
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenohd.json5:/etc/zenoh/router.json5:ro
+      - ./deploy/secrets/credentials.txt:/etc/zenoh/credentials.txt:ro
     ports:
       - "7447:7447"
 
@@ -23,6 +31,8 @@ services:
       CNR_ZENOH_MODE: client
       CNR_ZENOH_LISTEN: ""
       CNR_ZENOH_CONNECT: tcp/zenohd:7447
+      CNR_ZENOH_USER: server
+      CNR_ZENOH_PASSWORD: ${CNR_ZENOH_PASSWORD_SERVER:?run cnr zenoh-acl --credentials}
       CNR_OPERATOR_TOKENS: ${CNR_OPERATOR_TOKENS:?set operator tokens}
       CNR_EXPERIMENTER_TOKENS: ${CNR_EXPERIMENTER_TOKENS:?set experimenter tokens}
     ports:
@@ -32,16 +42,25 @@ services:
 
   cop:
     <<: *cnr-image
+    environment:
+      CNR_ZENOH_USER: cop1
+      CNR_ZENOH_PASSWORD: ${CNR_ZENOH_PASSWORD_COP1:?run cnr zenoh-acl --credentials}
     command: ["cnr", "robot", "--role", "cop", "--id", "cop1", "--map", "mapA",
               "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
 
   robber:
     <<: *cnr-image
+    environment:
+      CNR_ZENOH_USER: robber1
+      CNR_ZENOH_PASSWORD: ${CNR_ZENOH_PASSWORD_ROBBER1:?run cnr zenoh-acl --credentials}
     command: ["cnr", "robot", "--role", "robber", "--id", "robber1", "--mode", "goal",
               "--map", "mapA", "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
 
   cameras:
     <<: *cnr-image
+    environment:
+      CNR_ZENOH_USER: cameras
+      CNR_ZENOH_PASSWORD: ${CNR_ZENOH_PASSWORD_CAMERAS:?run cnr zenoh-acl --credentials}
     command: ["cnr", "camera", "--map", "mapA", "--zenoh-mode", "client",
               "--connect", "tcp/zenohd:7447"]
 

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cnr import serve_cli, solve_cli
+from cnr import serve_cli, solve_cli, zenoh_cli
 from cnr.bench.cli import bench_app
 from cnr.experiment import cli as experiment_cli
 from cnr.experiment import trace_cli
@@ -31,6 +31,7 @@ robot_agent_cli.register(app)  # robot, camera
 solve_cli.register(app)  # solve
 experiment_cli.register(app)  # experiment
 trace_cli.register(app)  # trace
+zenoh_cli.register(app)  # zenoh-acl
 
 
 
