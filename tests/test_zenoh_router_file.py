@@ -107,3 +107,23 @@ def test_server_client_sees_the_cops_liveliness(compose_router: ComposeRouter) -
             cop.liveliness().declare_token("cnr/lab/robot/cop1/alive")
             wait_for(lambda: any("PUT" in k for k in seen), what="the cop's token")
         wait_for(lambda: any("DELETE" in k for k in seen), what="the cop's token withdrawn")
+
+
+def test_the_server_takes_the_files_access_control(tmp_path: Path) -> None:
+    # CNR_ZENOH_ACL_FILE: `cnr serve` enforces the same section the router does.
+    from server.settings import Settings
+
+    conf = json.loads("\n".join(ln for ln in ROUTER_FILE.read_text().splitlines()
+                                if not ln.startswith("//")))
+    entries = Settings(zenoh_acl_file=ROUTER_FILE).zenoh().as_json5()
+    acl = entries["access_control"]  # zenoh's parse: absent subject fields become null
+    acl["subjects"] = [{k: v for k, v in x.items() if v is not None} for x in acl["subjects"]]
+    assert {k: acl[k] for k in conf["access_control"]} == conf["access_control"]
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{"access_control": {"enabled": true, "rules": [{"id": 1}]}}')
+    with pytest.raises(ValueError, match="bad.json5"):
+        ZenohSettings(acl_file=bad).as_json5()
+    empty = tmp_path / "empty.json5"
+    empty.write_text("{}")
+    with pytest.raises(ValueError, match="no enabled access_control"):
+        ZenohSettings(acl_file=empty).as_json5()
