@@ -121,7 +121,7 @@ def test_the_server_takes_the_files_access_control(tmp_path: Path) -> None:
     assert {k: acl[k] for k in conf["access_control"]} == conf["access_control"]
     bad = tmp_path / "bad.json5"
     bad.write_text('{"access_control": {"enabled": true, "rules": [{"id": 1}]}}')
-    with pytest.raises(ValueError, match="bad.json5"):
+    with pytest.raises(ValueError, match=r"bad\.json5"):
         ZenohSettings(acl_file=bad).as_json5()
     empty = tmp_path / "empty.json5"
     empty.write_text("{}")
