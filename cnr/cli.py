@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cnr import serve_cli, solve_cli
+from cnr import serve_cli, solve_cli, zenoh_cli
 from cnr.bench.cli import bench_app
 from cnr.experiment import cli as experiment_cli
 from cnr.experiment import trace_cli
@@ -34,6 +34,7 @@ ros2_cli.register(app)  # ros2
 solve_cli.register(app)  # solve
 experiment_cli.register(app)  # experiment
 trace_cli.register(app)  # trace
+zenoh_cli.register(app)  # zenoh-acl
 
 
 
@@ -165,4 +166,8 @@ def replay(
 
 
 def main() -> None:  # pragma: no cover - console-script shim
+    # A process the demo started ends with the demo (CNR_PARENT_FD), even a SIGKILLed one.
+    from robot_agent.parent_watch import watch_parent
+
+    watch_parent()
     app()
