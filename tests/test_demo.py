@@ -117,9 +117,15 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
         log.close()
 
 
-def _health_robots(port: int) -> set[str]:
+def _health_robots(port: int, log_path: Path) -> set[str]:
+    """The live robots health names, asked with the experimenter token the demo printed
+    (without a token health says only up or down)."""
+    found = re.search(r"experimenter: \S+#token=(\S+)", log_path.read_text())
+    if found is None:
+        return set()
     try:
-        health = httpx.get(f"http://127.0.0.1:{port}/api/health").json()
+        health = httpx.get(f"http://127.0.0.1:{port}/api/health",
+                           headers={"Authorization": f"Bearer {found.group(1)}"}).json()
     except httpx.TransportError:
         return set()
     return {r["id"] for r in health["robots"] if r["alive"]}
@@ -143,7 +149,7 @@ def test_sigkill_of_the_demo_ends_every_process_it_started(tmp_path: Path) -> No
     try:
         def robots_alive() -> bool:
             assert proc.poll() is None, log_path.read_text()
-            return _health_robots(port) >= {"cop1", "robber1"}
+            return _health_robots(port, log_path) >= {"cop1", "robber1"}
 
         wait_for(robots_alive, timeout_s=60.0, what="the demo's cop and robber", poll_s=0.2)
         hint = wait_for(lambda: re.search(r"one more robot: env \$\(cat (\S+)\) cnr robot "
@@ -158,7 +164,7 @@ def test_sigkill_of_the_demo_ends_every_process_it_started(tmp_path: Path) -> No
         assert args[args.index("--connect") + 1] == endpoint
         extra = subprocess.Popen([*cmd[:3], "robot", *args], env={**env, **creds},
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        wait_for(lambda: "cop2" in _health_robots(port), timeout_s=60.0,
+        wait_for(lambda: "cop2" in _health_robots(port, log_path), timeout_s=60.0,
                  what="the extra robot started with the printed command", poll_s=0.2)
         started = wait_for(lambda: (d if len(d := _descendants(proc.pid)) > 4 else None),
                            timeout_s=60.0, what="the agents, the solver and its workers")
