@@ -60,15 +60,26 @@ def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = 
          zenoh_listen: ListenOpt = None, zenoh_connect: ConnectOpt = None,
          rate: RateOpt = None,
          solve: Annotated[bool, typer.Option(help="Solve and cache the policies if missing.")]
-         = True) -> None:
-    """Server + simulated cop, robber and cameras on map A, one session running; prints the URL."""
+         = True,
+         map_file: Annotated[Path | None, typer.Option(
+             "--map", help="Run on this map file (checked, kept in the maps folder) instead "
+                           "of map A.")] = None) -> None:
+    """Server + simulated cop, robber and cameras on map A (or --map FILE), one session
+    running; prints the URL."""
+    from maps.fields import MapError
     from server.demo import run_demo
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     # One session: the loop can run at 5 Hz (the heatmap and cop refresh live in the
     # browser); `cnr serve` keeps the testbed's 2 Hz, which holds for ten sessions.
-    run_demo(_settings(host, port, data_dir or Path("cnr-data"), zenoh_listen, zenoh_connect,
-                       rate if rate is not None else DEMO_RATE_HZ), solve=solve)
+    try:
+        run_demo(_settings(host, port, data_dir or Path("cnr-data"), zenoh_listen,
+                           zenoh_connect, rate if rate is not None else DEMO_RATE_HZ),
+                 solve=solve, map_file=map_file)
+    except MapError as e:
+        for problem in e.problems:
+            typer.echo(str(problem), err=True)
+        raise typer.Exit(2) from None
 
 
 def export(

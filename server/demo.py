@@ -1,4 +1,5 @@
-"""``cnr demo``: the server, a simulated cop, robber and cameras on map A, one running session.
+"""``cnr demo``: the server, a simulated cop, robber and cameras on map A (or ``--map FILE``),
+one running session.
 
 The agents are separate processes (``cnr robot``, ``cnr camera``) with their own Zenoh
 sessions, connected as clients to the server's loopback listener, which is a Zenoh router
@@ -15,19 +16,27 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from maps import BUNDLED, bundled_map_path, resolve_map_path
+from maps.fields import MapError, MapProblem
+from maps.loader import load_map
+from maps.model import Map
 from policies.planning.solve_map import UPPER_TASK
 from robot_agent.parent_watch import ParentPipe
 from server.auth import operator_id
 from server.demo_zenoh import DemoZenoh, make_demo_zenoh
 from server.event_payloads import Condition
+from server.map_library import SUFFIXES
 from server.panel_links import panel_link
 from server.planner import load_hierarchical
 from server.policy_file import default_policy_path
@@ -43,9 +52,10 @@ def agent_endpoint(settings: Settings) -> str:
     return (split_csv(settings.zenoh_connect) or listen or ("tcp/127.0.0.1:7447",))[0]
 
 
-def agent_commands(settings: Settings) -> list[tuple[str, list[str]]]:
-    """(Zenoh identity, ``cnr robot``/``cnr camera`` command line) of each simulated agent."""
-    common = ["--site", settings.site, "--map", "mapA", "--zenoh-mode", "client",
+def agent_commands(settings: Settings, map_ref: str = "mapA") -> list[tuple[str, list[str]]]:
+    """(Zenoh identity, ``cnr robot``/``cnr camera`` command line) of each simulated agent;
+    ``map_ref`` is a bundled map's name or a map file's path."""
+    common = ["--site", settings.site, "--map", map_ref, "--zenoh-mode", "client",
               "--connect", agent_endpoint(settings)]
     cop = settings.default_robot_id
     return [
@@ -84,11 +94,11 @@ def stop_processes(procs: list[subprocess.Popen[bytes]]) -> None:
 
 
 @contextlib.contextmanager
-def agents(settings: Settings, parent: ParentPipe,
-           zenoh: DemoZenoh | None) -> Iterator[list[subprocess.Popen[bytes]]]:
+def agents(settings: Settings, parent: ParentPipe, zenoh: DemoZenoh | None,
+           map_ref: str = "mapA") -> Iterator[list[subprocess.Popen[bytes]]]:
     procs = [start_process(cmd, parent, zenoh.env(name) if zenoh else None,
                            stdout=subprocess.DEVNULL)
-             for name, cmd in agent_commands(settings)]
+             for name, cmd in agent_commands(settings, map_ref)]
     try:
         yield procs
     finally:
@@ -96,19 +106,20 @@ def agents(settings: Settings, parent: ParentPipe,
 
 
 def _solve_in_background(app: Any, settings: Settings, stopping: threading.Event,
-                         parent: ParentPipe) -> subprocess.Popen[bytes] | None:
-    """Start ``cnr solve`` for map A when no policy is cached; a thread loads its result.
-    The process is returned so that the demo can stop it when it stops itself."""
+                         parent: ParentPipe, demo_map: DemoMap
+                         ) -> subprocess.Popen[bytes] | None:
+    """Start ``cnr solve`` for the demo's map when no current policy is cached; a thread
+    loads its result. The process is returned so that the demo can stop it when it stops."""
     manager = app.state.manager
-    world = manager.worlds["mapA"]
+    world = manager.worlds[demo_map.name]
     path = default_policy_path(world, settings.policy_dir or settings.data_dir)
-    if path.is_file():
+    if load_hierarchical(world, settings.policy_dir or settings.data_dir) is not None:
         return None
-    print(f"solving the map A policies into {path} (fallback planner until done)")
+    print(f"solving the {world.name} policies into {path} (fallback planner until done)")
     # Its progress lines go to the API, the panel and (summarised) this console.
     progress = SolveProgress(world.name, [*world.room_names(), UPPER_TASK])
     manager.set_planner(world, SolvingFallback(world, progress))
-    proc = start_process([*CNR, "solve", "mapA", "--out", str(path)], parent,
+    proc = start_process([*CNR, "solve", demo_map.ref, "--out", str(path)], parent,
                          stderr=subprocess.PIPE)
     lines = (b.decode(errors="replace") for b in proc.stderr or ())
     threading.Thread(target=follow, args=(lines, progress, lambda m: print(m, flush=True)),
@@ -136,15 +147,51 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def run_demo(settings: Settings, solve: bool = True) -> None:
+@dataclass(frozen=True, slots=True)
+class DemoMap:
+    """The demo's building: its name on the server and what the agents are given."""
+
+    name: str
+    ref: str  # a bundled name, or the map file's path (agents and cnr solve take either)
+    world: Map
+
+
+def demo_map(settings: Settings, map_file: Path | None) -> DemoMap:
+    """Map A, or ``map_file`` checked and copied into the server's maps folder (so the
+    server knows it, now and after a restart; an older copy of the same map name is
+    replaced: the file given is the one the demo runs). ``MapError`` names its problems."""
+    if map_file is None:
+        return DemoMap("mapA", "mapA", load_map(bundled_map_path("mapA")))
+    path = resolve_map_path(map_file)
+    world = load_map(path)
+    if world.name in BUNDLED:
+        bundled = load_map(bundled_map_path(world.name))
+        if bundled.digest != world.digest:
+            raise MapError([MapProblem(str(path), "name", f"{world.name!r} is a bundled map's "
+                                       "name; give your map another")])
+        return DemoMap(world.name, world.name, bundled)
+    folder = settings.maps_folder
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.iterdir():
+        if old.stem == world.name and old.suffix.lower() in SUFFIXES:
+            old.unlink()
+    suffix = path.suffix.lower() if path.suffix.lower() in SUFFIXES else ".yaml"
+    kept = folder / f"{world.name}{suffix}"
+    shutil.copyfile(path, kept)
+    return DemoMap(world.name, str(kept), world)
+
+
+def run_demo(settings: Settings, solve: bool = True, map_file: Path | None = None) -> None:
     """Run until Ctrl-C or SIGTERM; either stops the agents and the solver it started.
     With ``--zenoh-connect`` (an outside router) access control is that router's; otherwise
     the server's session is the router, with this run's credentials and ACL."""
+    building = demo_map(settings, map_file)
+    settings = settings.model_copy(update={"viser_map": building.name})
     parent = ParentPipe()
     zenoh = (None if split_csv(settings.zenoh_connect)
-             else make_demo_zenoh(settings.site, settings.default_robot_id))
+             else make_demo_zenoh(settings.site, settings.default_robot_id, building.world))
     try:
-        _run_demo(settings, solve, parent, zenoh)
+        _run_demo(settings, solve, parent, zenoh, building)
     finally:
         if zenoh is not None:
             zenoh.close()
@@ -159,7 +206,7 @@ def _more_robot_hint(cfg: Settings, zenoh: DemoZenoh) -> str:
 
 
 def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
-              zenoh: DemoZenoh | None) -> None:
+              zenoh: DemoZenoh | None, building: DemoMap) -> None:
     import uvicorn
 
     from server.app import create_app
@@ -199,7 +246,7 @@ def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
     for old in manager.all():
         if old.status not in FINAL:
             old.stop("superseded by a new demo session")
-    session = manager.create("mapA", Condition.BOTH)
+    session = manager.create(building.name, Condition.BOTH)
     app.state.grants.grant(session.id, operator_id(operator), time.time())  # its own operator
     session.start()
     # SIGTERM (kill, a service manager) takes Ctrl-C's way out: by default it would end this
@@ -207,11 +254,12 @@ def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main else None
     stopping = threading.Event()
-    solver = _solve_in_background(app, cfg, stopping, parent) if solve else None
+    solver = _solve_in_background(app, cfg, stopping, parent, building) if solve else None
     base = f"http://{cfg.host}:{cfg.port}"
     try:
-        with agents(cfg, parent, zenoh):
-            print(f"\ncnr demo: session {session.id} on map A ({session.planner.name} planner)")
+        with agents(cfg, parent, zenoh, building.ref):
+            print(f"\ncnr demo: session {session.id} on {building.name} "
+                  f"({session.planner.name} planner)")
             # The token rides in the fragment: browsers never send it, so no log can hold it.
             print(f"  operator:     {panel_link(base, operator, session.id)}")
             print(f"  experimenter: {panel_link(base, experimenter, session.id, 'experimenter')}")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from maps import bundled_map_path
 from maps.loader import load_map
+from maps.model import Map
 from robot_agent import wire
 from robot_agent.zenoh_acl import (
     Identity,
@@ -49,9 +50,10 @@ class DemoZenoh:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def demo_identities(site: str, cop: str, map_name: str = "mapA") -> list[Identity]:
-    """The demo's cop, robber, all of the map's cameras and one spare cop."""
-    world = load_map(bundled_map_path(map_name))
+def demo_identities(site: str, cop: str, world: Map | None = None) -> list[Identity]:
+    """The demo's cop, robber, all of the map's cameras (map A's by default) and one spare
+    cop."""
+    world = world or load_map(bundled_map_path("mapA"))
     spare = "cop2" if cop != "cop2" else "cop3"
     return [Identity(cop, "cop", (cop,)), Identity("robber1", "robber", ("robber1",)),
             Identity("cameras", "camera", tuple(wire.camera_id_for(c.name)
@@ -59,8 +61,8 @@ def demo_identities(site: str, cop: str, map_name: str = "mapA") -> list[Identit
             Identity(spare, "cop", (spare,))]
 
 
-def make_demo_zenoh(site: str, cop: str) -> DemoZenoh:
-    identities = demo_identities(site, cop)
+def make_demo_zenoh(site: str, cop: str, world: Map | None = None) -> DemoZenoh:
+    identities = demo_identities(site, cop, world)
     folder = Path(tempfile.mkdtemp(prefix="cnr-demo-"))  # 0700: the owner's alone
     creds = new_credentials(i.name for i in identities)
     usrpwd = write_usrpwd_file(folder / "credentials.txt", creds)

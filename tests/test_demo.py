@@ -184,3 +184,48 @@ def test_sigkill_of_the_demo_ends_every_process_it_started(tmp_path: Path) -> No
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)  # what SIGKILL left: a dead run's
         log.close()
+
+
+def test_demo_runs_on_a_map_of_ones_own(tmp_path: Path) -> None:
+    """`cnr demo --map FILE`: the session, the robots and the cameras on that building."""
+    from maps.generate import generate_map
+    from maps.loader import dump_map_yaml
+
+    world = generate_map(5, seed=7, cycles=1)
+    floor = tmp_path / "floor.yaml"
+    floor.write_text(dump_map_yaml(world))
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("format: cnr-map/1\nname: bad\n")
+    base = [sys.executable, "-c", "from cnr.cli import main; main()", "demo", "--data-dir",
+            str(tmp_path / "data"), "--no-solve"]
+    refused = subprocess.run([*base, "--map", str(bad), "--port", str(free_port())],
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and f"{bad}: " in refused.stderr, refused.stderr
+    port = free_port()
+    zenoh_port = wait_for(lambda: (p if (p := free_port()) != port else None), what="a port")
+    log_path = tmp_path / "demo.log"
+    log = log_path.open("wb")
+    proc = subprocess.Popen([*base, "--map", str(floor), "--port", str(port),
+                             "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"],
+                            stdout=log, stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cameras = {c.name.replace(" ", "-") for c in world.cameras}
+    try:
+        def everyone() -> bool:
+            assert proc.poll() is None, log_path.read_text()
+            return _health_robots(port, log_path) >= {"cop1", "robber1"} | cameras
+
+        wait_for(everyone, timeout_s=90.0, what="the cop, robber and the map's cameras",
+                 poll_s=0.3)
+        text = log_path.read_text()
+        assert f"on {world.name} (" in text
+        token = re.search(r"experimenter: \S+#token=(\S+)", text).group(1)  # type: ignore[union-attr]
+        sessions = httpx.get(f"http://127.0.0.1:{port}/api/sessions",
+                             headers={"Authorization": f"Bearer {token}"}).json()
+        running = [s for s in sessions if s["status"] == "running"]
+        assert [s["map"] for s in running] == [world.name]
+        assert (tmp_path / "data" / "maps" / f"{world.name}.yaml").is_file()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        log.close()
