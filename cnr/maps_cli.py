@@ -162,8 +162,8 @@ def show(
     out: Annotated[Path, typer.Option("--out", help="The PNG to write.")] = Path("map.png"),
 ) -> None:
     """Draw a map: rooms, doors, objects with their fronts, camera views, the cop's start."""
-    from cnr.map_picture import draw_map
     from maps.loader import MapError, load_map
+    from server.map_picture import draw_map
 
     path = resolve_map_path(file)
     try:

@@ -11,10 +11,10 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from cnr.cli import app
-from cnr.map_picture import draw_map
 from maps import bundled_map_path
 from maps.generate import generate_map
 from maps.loader import load_map
+from server.map_picture import draw_map
 
 
 def _overlap_px(a, b) -> float:

@@ -120,7 +120,10 @@ def live_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     settings = Settings(host="127.0.0.1", port=free_port(), data_dir=tmp,
                         db_path=tmp / "cnr.sqlite", operator_tokens=OP,
                         experimenter_tokens=EXP, site=SITE, default_robot_id=COP_ID,
-                        zenoh_listen=f"tcp/127.0.0.1:{zport}", viser_enabled=False)
+                        zenoh_listen=f"tcp/127.0.0.1:{zport}", viser_enabled=False,
+                        # maps uploaded in a test solve at tiny settings (seconds, not minutes)
+                        solve_args="--beliefs 6 --iterations 2 --upper-beliefs 10 "
+                                   "--upper-iterations 20 --workers 1")
     server = LiveServer(settings).start()
     world = load_map(bundled_map_path("mapA"))
     zsession = ZenohSettings.agent_default(f"tcp/127.0.0.1:{zport}").open()

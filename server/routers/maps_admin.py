@@ -3,6 +3,8 @@ folder's broken files, solve a map's policies in the background and follow the p
 
 from __future__ import annotations
 
+import io
+import threading
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response
@@ -75,3 +77,25 @@ def get_solve(name: str, request: Request, _: User, manager: Manager) -> dict[st
     if name not in manager.worlds:
         raise HTTPException(404, f"unknown map {name!r}")
     return solve_status(request, manager, name)
+
+
+_PICTURES: dict[str, bytes] = {}  # by map digest: a drawing takes about a second
+_PICTURE_LOCK = threading.Lock()
+
+
+@router.get("/{name}/picture.png", response_class=Response)
+def map_picture(name: str, _: User, manager: Manager) -> Response:
+    """The map drawn (rooms, doors, objects and their fronts, camera views, the cop start)."""
+    world = manager.worlds.get(name)
+    if world is None:
+        raise HTTPException(404, f"unknown map {name!r}")
+    with _PICTURE_LOCK:  # matplotlib's pyplot is not thread-safe
+        png = _PICTURES.get(world.digest)
+        if png is None:
+            from server.map_picture import draw_map
+
+            buf = io.BytesIO()
+            draw_map(world, buf, dpi=80)
+            png = _PICTURES[world.digest] = buf.getvalue()
+    return Response(png, media_type="image/png",
+                    headers={"Cache-Control": "private, max-age=3600"})

@@ -1,5 +1,6 @@
 // The experimenter's page: create and start sessions, see them all, export logs, plots.
 import { api, ApiError, esc, fmtDuration, requireToken, sessionPath, showError } from "./api.js";
+import { MapsCard } from "./maps.js";
 import { MapView } from "./mapview.js";
 import { lineChart, PALETTE } from "./plots.js";
 import { plannerText, robotRecordedText } from "./status.js";
@@ -52,8 +53,17 @@ class ExperimenterPage {
     // Operators act only on sessions granted to them: offer every configured one, ticked.
     const ops = await api("/operators");
     $("#operator-grants").innerHTML = ops.map((o) => `<label><input type="checkbox" name="operator" value="${esc(o.id)}" checked> ${esc(o.id)}</label>`).join(" ");
-    const maps = await api("/maps");
-    $("#map-select").innerHTML = maps.map((m) => `<option value="${esc(m.name)}">${esc(m.name)}</option>`).join("");
+    // The map list: new maps (uploaded here) become choices for new sessions at once.
+    this.maps = new MapsCard($("#maps-card"), {
+      onMaps: (names) => {
+        const sel = $("#map-select");
+        const was = sel.value;
+        sel.innerHTML = names.map((n) => `<option value="${esc(n)}">${esc(n)}</option>`).join("");
+        if (names.includes(was)) sel.value = was;
+      },
+    });
+    await this.maps.refresh();
+    setInterval(() => this.maps.refresh().catch(() => {}), 3000);
     $("#create").addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.create(new FormData(ev.target));

@@ -1,4 +1,5 @@
-"""``cnr maps show``: a building drawn to scale, for people checking the map they wrote.
+"""A building drawn to scale (``cnr maps show``, the experimenter page's map list), for people
+checking the map they wrote.
 
 Rooms filled and named, walls, doors as gaps with a green bar, objects as their footprints
 with an arrow out of the front (the side "in front of" refers to), cameras as their field of
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import BinaryIO
 
 import matplotlib
 
@@ -29,9 +31,10 @@ ROOM_COLOURS = ([plt.get_cmap("Pastel1")(i) for i in range(9)]
 CAMERA_COLOUR = "tab:purple"
 
 
-def draw_map(world: Map, out: Path, dpi: int = 130) -> tuple[Path, list[Bbox]]:
-    """Draw ``world`` into the PNG ``out``; returns the path and the labels' boxes as placed
-    (display pixels)."""
+def draw_map(world: Map, out: Path | BinaryIO,
+             dpi: int = 130) -> tuple[Path | BinaryIO, list[Bbox]]:
+    """Draw ``world`` into the PNG ``out`` (a path or a binary file); returns ``out`` and the
+    labels' boxes as placed (display pixels)."""
     x0, y0, x1, y1 = world.bounds
     width = x1 - x0
     height = y1 - y0
@@ -83,8 +86,9 @@ def draw_map(world: Map, out: Path, dpi: int = 130) -> tuple[Path, list[Bbox]]:
                  fontsize=9)
     adjust_text(labels, ax=ax, expand=(1.1, 1.3), ensure_inside_axes=True,
                 arrowprops={"arrowstyle": "-", "color": "0.4", "lw": 0.5})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    if isinstance(out, Path):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight", format="png")
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
     boxes = [t.get_window_extent(renderer) for t in labels]
     plt.close(fig)

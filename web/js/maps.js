@@ -1,0 +1,80 @@
+// The experimenter's maps: each drawn, which planner drives it and its background solve;
+// a map file uploaded here is checked by the server (problems listed by field), kept, solved.
+import { api, ApiError, esc, getToken, showError } from "./api.js";
+
+async function picture(name) {
+  const resp = await api(`/maps/${encodeURIComponent(name)}/picture.png`, { raw: true });
+  return URL.createObjectURL(await resp.blob());
+}
+
+function solveText(s) {
+  if (s.planner === "hierarchical") return { cls: "ok", text: "POMDP policy" };
+  const job = s.solve;
+  if (job && job.state === "solving") return { cls: "warn", text: `solving ${Math.round(100 * job.fraction)} %` };
+  if (job && job.state === "failed") return { cls: "bad", text: "solve failed" };
+  return { cls: "warn", text: "fallback planner" };
+}
+
+export class MapsCard {
+  /** root: the card; onMaps(names): called when the list of maps changes. */
+  constructor(root, { onMaps = () => {} } = {}) {
+    this.root = root;
+    this.onMaps = onMaps;
+    this.urls = new Map();
+    this.names = [];
+    root.querySelector("#map-upload").addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.upload(ev.target);
+    });
+  }
+
+  async refresh() {
+    const maps = await api("/maps");
+    const names = maps.map((m) => m.name);
+    if (names.join() !== this.names.join()) {
+      this.names = names;
+      this.onMaps(names);
+    }
+    const rows = await Promise.all(maps.map(async (m) => {
+      const s = await api(`/maps/${encodeURIComponent(m.name)}/solve`);
+      if (!this.urls.has(m.digest)) this.urls.set(m.digest, await picture(m.name));
+      const st = solveText(s);
+      const job = s.solve && s.solve.state === "solving" ? s.solve : null;
+      const bar = job ? `<progress max="1" value="${job.fraction}" aria-label="solve of ${esc(m.name)}"></progress>` : "";
+      return `<figure class="map-tile" data-map="${esc(m.name)}">
+        <a href="${this.urls.get(m.digest)}" target="_blank" title="open the drawing"><img src="${this.urls.get(m.digest)}" alt="map ${esc(m.name)}"></a>
+        <figcaption><strong>${esc(m.name)}</strong>
+          <span class="chip ${st.cls}" data-state="${esc(job ? "solving" : s.planner)}">${esc(st.text)}</span>${bar}</figcaption>
+      </figure>`;
+    }));
+    this.root.querySelector("#map-list").innerHTML = rows.join("");
+  }
+
+  async upload(form) {
+    const file = form.querySelector("input[type=file]").files[0];
+    const out = this.root.querySelector("#map-problems");
+    out.innerHTML = "";
+    if (!file) return;
+    const text = await file.text();
+    // Our own fetch: a refused map's 422 carries a list of problems to show by field.
+    const resp = await fetch("/api/maps", {
+      method: "POST",
+      headers: { "Content-Type": "application/json", Authorization: `Bearer ${getToken()}` },
+      body: JSON.stringify({ filename: file.name, text, solve: form.querySelector("[name=solve]").checked }),
+    });
+    const body = await resp.json().catch(() => null);
+    if (resp.status === 422 && body && Array.isArray(body.detail) && body.detail[0]?.field) {
+      out.innerHTML = body.detail.map((p) => `<li><code>${esc(p.field)}</code>: ${esc(p.reason)}</li>`).join("");
+      this.root.querySelector("#map-msg").textContent = `${file.name} was not accepted:`;
+      return;
+    }
+    if (!resp.ok) {
+      showError(new ApiError(resp.status, (body && body.detail) || resp.statusText));
+      return;
+    }
+    this.root.querySelector("#map-msg").textContent =
+      `Map ${body.name} (${body.rooms} rooms) added` + (body.solve ? "; its policies are solving." : ".");
+    form.reset();
+    await this.refresh();
+  }
+}
