@@ -14,7 +14,7 @@ import pytest
 import ros2_fake_robot as fake
 import zenoh
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP_H, OP_ID, free_port, settings, wait_for
 
 from maps.model import Map
 from robot_agent import ros2_msgs as rm
@@ -152,9 +152,12 @@ def test_nav2_robot_behind_the_bridge_runs_to_capture(tmp_path: Path, map_a: Map
             wait_for(lambda: any(x.id == "cop1" and x.alive and x.odom
                                  for x in app.state.bridge.agents()), what="cop1 online")
             sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both",
-                                                "robot_id": "cop1"}, headers=EX_H).json()["id"]
+                                                "robot_id": "cop1", "operators": [OP_ID]},
+                         headers=EX_H).json()["id"]
             assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
-            wait_for(lambda: _operator_step(c, sid, map_a, robber), timeout_s=60.0,
+            # 15-20 s on an idle machine; a loaded one (2 cores shared with other tests) has
+            # taken over 60 s, the robot driving through the adapter at each step's pace.
+            wait_for(lambda: _operator_step(c, sid, map_a, robber), timeout_s=150.0,
                      what="capture", poll_s=0.3)
             assert ad.stats.rejected == {}
             assert robot.detections > 0 and ad.forwarded["frame"] > 0
