@@ -62,8 +62,10 @@ class ExperimenterPage {
         if (names.includes(was)) sel.value = was;
       },
     });
-    await this.maps.refresh();
-    setInterval(() => this.maps.refresh().catch(() => {}), 3000);
+    // Not awaited: drawing the maps takes a second or more, and the form must work at once.
+    const refreshMaps = () => this.maps.refresh().catch((err) => showError(err));
+    refreshMaps();
+    setInterval(refreshMaps, 3000);
     $("#create").addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.create(new FormData(ev.target));
