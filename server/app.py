@@ -22,6 +22,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.auth import Role, role_of
 from server.manager import SessionManager, load_worlds
+from server.odom_gate import OdomLimits
 from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
 from server.settings import Settings
@@ -110,7 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cfg.database_path.parent.mkdir(parents=True, exist_ok=True)
         store = EventStore(cfg.database_path)
-        bridge = ZenohBridge(zenoh_settings, cfg.site)
+        bridge = ZenohBridge(zenoh_settings, cfg.site,
+                             OdomLimits(max_speed_mps=cfg.robot_max_speed_mps))
         scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
         try:
@@ -126,7 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 question_refresh_s=cfg.question_refresh_s,
                 default_robot_id=cfg.default_robot_id,
                 policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()),
-                robot_grace_s=cfg.robot_grace_s)
+                robot_grace_s=cfg.robot_grace_s, odom_stale_s=cfg.odom_stale_s)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
             restored = manager.restore()

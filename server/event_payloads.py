@@ -42,6 +42,10 @@ class EventKind(StrEnum):
     ROBOT_LOST = "robot_lost"
     ROBOT_RETURNED = "robot_returned"
     CAPTURE = "capture"
+    ROBOT_STALE = "robot_stale"
+    ROBOT_FRESH = "robot_fresh"
+    POLICY_FAILED = "policy_failed"
+    POLICY_RESUMED = "policy_resumed"
 
 
 #: Kinds that carry a human's input: the server acknowledges them only after their commit.
@@ -166,6 +170,15 @@ class RobotPresence(_Payload):
     robot_id: str = Field(min_length=1)
 
 
+class RobotStale(_Payload):
+    robot_id: str = Field(min_length=1)
+    reason: str = Field(min_length=1)  # e.g. "odometry from cop1 is 1.2 s old (limit 1 s)"
+
+
+class PolicyStatus(_Payload):
+    reason: str = Field(min_length=1)  # why the loop failed, or why it runs again
+
+
 class Capture(_Payload):
     robot_id: str = Field(min_length=1)
     x_m: float
@@ -189,6 +202,10 @@ PAYLOAD_MODELS: dict[EventKind, type[_Payload]] = {
     EventKind.ROBOT_LOST: RobotPresence,
     EventKind.ROBOT_RETURNED: RobotPresence,
     EventKind.CAPTURE: Capture,
+    EventKind.ROBOT_STALE: RobotStale,
+    EventKind.ROBOT_FRESH: RobotPresence,
+    EventKind.POLICY_FAILED: PolicyStatus,
+    EventKind.POLICY_RESUMED: PolicyStatus,
 }
 
 
@@ -230,8 +247,10 @@ __all__ = [
     "DetectionDecision",
     "EventKind",
     "Odometry",
+    "PolicyStatus",
     "QuestionAsked",
     "RobotPresence",
+    "RobotStale",
     "SessionCreated",
     "SessionStarted",
     "SessionStopped",

@@ -19,7 +19,9 @@ from policies.belief.observation_models import clipped, viewcone_polygon
 from robot_agent import wire
 from server.event_payloads import Condition
 from server.planner import Planner, make_planner
+from server.session_supervision import WATCH_PERIOD_S
 from server.sessions import FINAL, InputRefused, LiveSession
+from server.settings import RATE_HZ_MAX, RATE_HZ_MIN
 from server.store import EventStore
 from server.store_schema import SessionStatus, UnknownSession
 from server.zenoh_bridge import ZenohBridge
@@ -37,6 +39,9 @@ def load_worlds() -> dict[str, Map]:
 class SessionManager:
     """Owns the live sessions; feeds ``scenes`` (:class:`server.scene.SceneServer`, all of one
     map) with the belief, room probabilities, cop pose, viewcone and plan of one session.
+    A watchdog thread calls every live session's :meth:`LiveSession.watch` each
+    ``WATCH_PERIOD_S`` (stale odometry, a dead or stuck policy loop); the bridge checks each
+    robot's odometry against the bounds of the map its session uses.
 
     Only one session drives the scenes at a time: the most recently started session of the
     scenes' map that is running now (:meth:`scene_driver`); the others' steps leave them alone.
@@ -47,8 +52,10 @@ class SessionManager:
     def __init__(self, store: EventStore, bridge: ZenohBridge | None, worlds: dict[str, Map], *,
                  rate_hz: float = 2.0, question_refresh_s: float = 15.0,
                  default_robot_id: str = "cop1", policy_dir: Path | None = None,
-                 scenes: Sequence[Any] = (), robot_grace_s: float = 10.0) -> None:
+                 scenes: Sequence[Any] = (), robot_grace_s: float = 10.0,
+                 odom_stale_s: float = 1.0) -> None:
         self.store, self.bridge, self.worlds = store, bridge, worlds
+        self.odom_stale_s = odom_stale_s
         self.robot_grace_s = robot_grace_s
         self._grace_timers: list[threading.Timer] = []
         self.rate_hz, self.question_refresh_s = rate_hz, question_refresh_s
@@ -62,7 +69,11 @@ class SessionManager:
         self._planners: dict[str, Planner] = {}
         self._truth_due_s = 0.0
         self._closed = False
+        self._watch_stop = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch, name="cnr-watchdog", daemon=True)
+        self._watchdog.start()
         if bridge is not None:
+            bridge.set_odom_bounds(self._robot_bounds)
             bridge.on_presence(self._on_presence)
             bridge.on_detection(self._on_detection)
             if any(sc.show_truth for sc in self.scenes):
@@ -98,7 +109,8 @@ class SessionManager:
             log.warning("session %s: map %s changed since it was created", rec.id, rec.map_name)
         return LiveSession(rec, world, self.store, self.bridge, self.planner(world),
                            rate_hz=self.rate_hz, question_refresh_s=self.question_refresh_s,
-                           on_belief=self._on_belief if self.scenes else None)
+                           on_belief=self._on_belief if self.scenes else None,
+                           odom_stale_s=self.odom_stale_s)
 
     def restore(self) -> int:
         """Rebuild every unfinished session from its events; restart the running ones."""
@@ -150,6 +162,9 @@ class SessionManager:
         rid = wire.validate_id(robot_id or self.default_robot_id, "robot_id")
         params: dict[str, Any] = {"robot_id": rid}
         if rate_hz is not None:
+            if not RATE_HZ_MIN <= rate_hz <= RATE_HZ_MAX:  # False for NaN too
+                raise InputRefused(f"rate_hz: {rate_hz!r} is outside [{RATE_HZ_MIN:g}, "
+                                   f"{RATE_HZ_MAX:g}] Hz", 422)
             params["rate_hz"] = rate_hz
         rec = self.store.create_session(world.name, world.digest, condition,
                                         stamp_s=time.time(), params=params, source="experimenter")
@@ -159,6 +174,34 @@ class SessionManager:
         with self._lock:
             return [s for s in self._live.values()
                     if s.robot_id == robot_id and s.status not in FINAL]
+
+    def _robot_bounds(self, robot_id: str) -> tuple[float, float, float, float] | None:
+        """The map the robot's open session uses; without one, all maps' union (a pose off
+        every map is absurd anywhere)."""
+        sessions = self._sessions_of(robot_id)
+        worlds = [s.world for s in sessions] or list(self.worlds.values())
+        if not worlds:
+            return None
+        bs = [w.bounds for w in worlds]
+        return (min(b[0] for b in bs), min(b[1] for b in bs), max(b[2] for b in bs),
+                max(b[3] for b in bs))
+
+    def _watch(self) -> None:
+        while not self._watch_stop.wait(WATCH_PERIOD_S):
+            with self._lock:
+                sessions = [s for s in self._live.values() if s.status not in FINAL]
+            for s in sessions:
+                try:
+                    s.watch()
+                except Exception:  # one session's trouble must not blind the others
+                    log.exception("session %s: watch failed", s.id)
+
+    def failed(self) -> list[dict[str, str]]:
+        """Sessions whose policy loop has failed: ``{id, reason}`` each (health)."""
+        with self._lock:
+            sessions = list(self._live.values())
+        return [{"id": s.id, "reason": s.status_reason or ""} for s in sessions
+                if s.status_text == "failed"]
 
     def _on_presence(self, kind: str, ident: str, alive: bool) -> None:
         if kind == "robot":
@@ -221,9 +264,12 @@ class SessionManager:
     def close(self) -> None:
         with self._lock:
             self._closed = True
+            self._watch_stop.set()
             sessions = list(self._live.values())
             for timer in self._grace_timers:
                 timer.cancel()
+        if self._watchdog is not threading.current_thread():
+            self._watchdog.join(timeout=5.0)
         for s in sessions:
             s.stop_loop()
 

@@ -44,7 +44,8 @@ class SessionOut(BaseModel):
     id: str
     map: str
     condition: str
-    status: str
+    status: str  # created, running, paused, failed, stopped, captured
+    status_reason: str | None = None  # why it is paused or failed
     created_s: float
     started_s: float | None
     stopped_s: float | None

@@ -78,13 +78,19 @@ class InputLog:
             return self.take_step()
         return None
 
-    def take_step(self) -> StepInput:
-        """Close the current step: its input, and start collecting the next one."""
-        step = StepInput(
+    def peek_step(self) -> StepInput:
+        """The input the next step would take, without taking it: the live engine fuses this
+        and lets the step's ``belief_summary`` take it, so a step that fails before its summary
+        is logged leaves every input pending for the next one (as the replay sees it)."""
+        return StepInput(
             cop_pose=self.cop_pose,
             statements=tuple(self._statements),
             detected=None if self.cop_pose is None else self._detected,
         )
+
+    def take_step(self) -> StepInput:
+        """Close the current step: its input, and start collecting the next one."""
+        step = self.peek_step()
         self._statements = []
         self._detected = False
         self.steps += 1

@@ -26,33 +26,51 @@ from server.event_payloads import Condition, EventKind
 from server.hub import Hub
 from server.planner import Plan, Planner
 from server.session_replay import MAX_OPEN_QUESTIONS, replay_belief
+from server.session_supervision import FINAL, LOST, InputRefused, Supervised
+from server.settings import RATE_HZ_MAX, RATE_HZ_MIN
 from server.store import EventStore, NewEvent
 from server.store_schema import SessionRecord, SessionStatus
 from server.zenoh_bridge import ZenohBridge
 
 log = logging.getLogger(__name__)
-FINAL = (SessionStatus.STOPPED, SessionStatus.CAPTURED)
+__all__ = ["FINAL", "InputRefused", "LiveSession", "bounded_rate"]
 #: Events the browser is told about (odometry and belief summaries have their own messages).
 NOTIFY = frozenset(EventKind) - {EventKind.ODOMETRY, EventKind.BELIEF_SUMMARY}
 
 
-class InputRefused(ValueError):
-    """A human input that does not fit the session (HTTP 409 or 422); ``status`` says which."""
+def bounded_rate(rate_hz: object, session_id: str = "") -> float:
+    """``rate_hz`` clamped to [RATE_HZ_MIN, RATE_HZ_MAX]; a session stored before the bound
+    (5e-324 Hz killed its loop) runs at the nearest sane rate, logged."""
+    try:
+        r = float(rate_hz)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        r = float("nan")
+    good = min(max(r, RATE_HZ_MIN), RATE_HZ_MAX) if r == r else RATE_HZ_MIN
+    if good != r:
+        log.warning("session %s: rate_hz %r outside [%g, %g]; using %g", session_id, rate_hz,
+                    RATE_HZ_MIN, RATE_HZ_MAX, good)
+    return good
 
-    def __init__(self, message: str, status: int = 409) -> None:
-        super().__init__(message)
-        self.status = status
 
-
-class LiveSession:
+class LiveSession(Supervised):
     def __init__(self, record: SessionRecord, world: Map, store: EventStore,
                  bridge: ZenohBridge | None, planner: Planner, *, rate_hz: float,
                  question_refresh_s: float, params: FusionParams | None = None,
-                 on_belief: Callable[[LiveSession, dict[str, Any]], None] | None = None) -> None:
+                 on_belief: Callable[[LiveSession, dict[str, Any]], None] | None = None,
+                 odom_stale_s: float = 1.0) -> None:
         self.id, self.world, self.store, self.bridge = record.id, world, store, bridge
         self.record, self.status, self.condition = record, record.status, record.condition
         self.robot_id = str(record.params.get("robot_id", "cop1"))
-        self.rate_hz = float(record.params.get("rate_hz") or rate_hz)
+        self.rate_hz = bounded_rate(record.params.get("rate_hz") or rate_hz, self.id)
+        self.odom_stale_s = odom_stale_s
+        # Paused before a restart: for its robot until it is back (the watchdog checks).
+        self.holds = {LOST: f"paused before the server restarted; waiting for robot "
+                            f"{self.robot_id}"} if self.status is SessionStatus.PAUSED else {}
+        self.beat_mono, self.loop_error, self.stalled = time.monotonic(), None, None
+        #: Fault injection (tests, ``cnr bench chaos``): called with the step's attempt number
+        #: after its inputs are read and before they are fused; an exception fails that step.
+        self.step_fault: Callable[[int], None] | None = None
+        self.step_attempts = self.step_failures = 0
         self.question_refresh_s, self.planner = question_refresh_s, planner
         self.params = params or FusionParams()
         self.codebook = Codebook(world, self.params)
@@ -81,6 +99,7 @@ class LiveSession:
     def start_loop(self) -> None:
         if self._thread is None and self.status not in FINAL:
             self._stop.clear()
+            self.beat_mono, self.loop_error = time.monotonic(), None
             self._thread = threading.Thread(target=self._run, name=f"cnr-session-{self.id[:8]}",
                                             daemon=True)
             self._thread.start()
@@ -93,6 +112,13 @@ class LiveSession:
         self._thread = None
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as err:  # the watchdog sees the thread gone and reads this
+            self.loop_error = f"{type(err).__name__}: {err}"
+            log.exception("session %s: policy loop died", self.id)
+
+    def _loop(self) -> None:
         period = 1.0 / self.rate_hz
         next_t = time.monotonic() + period
         while not self._stop.is_set():
@@ -103,8 +129,12 @@ class LiveSession:
             scheduled = time.monotonic() if woke else next_t
             try:
                 self.tick(scheduled)
-            except Exception:  # the loop must outlive one bad step; the log says why
+            except Exception as err:  # the loop outlives a bad step; its inputs stay pending
+                self.loop_error = f"{type(err).__name__}: {err}"
+                self.step_failures += 1
                 log.exception("session %s: policy step failed", self.id)
+            else:
+                self.beat_mono = time.monotonic()
             now = time.monotonic()
             next_t = now + period if woke else next_t + period
             if next_t < now - period:  # fell far behind: restart the schedule, no burst
@@ -129,10 +159,12 @@ class LiveSession:
         """Fuse what arrived, plan, ask, publish the waypoint."""
         t0 = time.monotonic()
         with self.lock:
-            if self.status is not SessionStatus.RUNNING:
+            if not self._may_step():
                 return
-            now = time.time()
             agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
+            if not self._check_odometry(agent, t0):
+                return  # paused: a stale pose must not be fused as "nothing seen here"
+            now = time.time()
             odom = agent.odom if agent is not None else None
             first: list[NewEvent] = []
             if odom is not None:
@@ -148,10 +180,15 @@ class LiveSession:
                     "confidence": d.confidence}, now))
             seqs = self._append(first)
             det_seq = seqs[-1] if dets else None
-            step = self.log.take_step()
-            self.belief = fusion_step(self.belief, step, self.codebook).belief
-            view = belief_view(self.belief, self.world)
-            plan = self.planner.decide(self.belief, step.cop_pose, MAX_OPEN_QUESTIONS, self.plan)
+            # Peeked, not taken: if anything below raises, no belief_summary is logged and
+            # every input stays pending for the next step, exactly as the replay sees it.
+            step = self.log.peek_step()
+            self.step_attempts += 1
+            if self.step_fault is not None:
+                self.step_fault(self.step_attempts)
+            belief = fusion_step(self.belief, step, self.codebook).belief
+            view = belief_view(belief, self.world)
+            plan = self.planner.decide(belief, step.cop_pose, MAX_OPEN_QUESTIONS, self.plan)
             second = [NewEvent(EventKind.BELIEF_SUMMARY, "server", {
                 "mean_xy": view["mean"], "cov": view["cov"], "room_probs": view["room_probs"],
                 "n_mixands": view["n_mixands"]}, now)]
@@ -160,9 +197,10 @@ class LiveSession:
                 second.append(NewEvent(EventKind.WAYPOINT, "server", {
                     "robot_id": self.robot_id, "x_m": plan.goal_xy[0], "y_m": plan.goal_xy[1],
                     "room": plan.search_room}, now))
-            summary_seq = self._append(second)[0]
+            summary_seq = self._append(second)[0]  # its belief_summary takes the step
             asked = any(e.kind is EventKind.QUESTION_ASKED for e in second)
-            self.plan = plan
+            self.belief, self.plan = belief, plan
+            self._step_done()
             self._set_view(view, summary_seq, now)
         # A new route only when the goal moves: re-sending the same route from the cop's
         # current position would send it back to door points it has already passed.
@@ -307,43 +345,3 @@ class LiveSession:
             self._wake.set()
         self.hub.publish({"type": "detection", "detections": self.detections()})
         return seq, confirm
-
-    # ------------------------------------------------------------------ status
-    def _set_status(self, status: SessionStatus, now: float) -> None:
-        self.record = self.store.set_status(self.id, status, now)
-        self.status = self.record.status
-        self.hub.publish({"type": "status", "status": self.status.value,
-                          "started_s": self.record.started_s, "stopped_s": self.record.stopped_s})
-
-    def start(self) -> None:
-        with self.lock:
-            if self.status is SessionStatus.CREATED:
-                now = time.time()
-                self._set_status(SessionStatus.RUNNING, now)
-                self._append([NewEvent(EventKind.SESSION_STARTED, "experimenter", {}, now)])
-            elif self.status in FINAL:
-                raise InputRefused(f"session {self.id} is {self.status.value}")
-        self.start_loop()
-
-    def stop(self, reason: str = "stopped by the experimenter") -> None:
-        with self.lock:
-            if self.status not in FINAL:
-                now = time.time()
-                self._set_status(SessionStatus.STOPPED, now)
-                self._append([NewEvent(EventKind.SESSION_STOPPED, "experimenter",
-                                       {"reason": reason}, now)])
-        self.stop_loop()
-
-    def presence(self, alive: bool) -> None:
-        """The cop's liveliness changed: pause the plan while it is lost, resume on return."""
-        with self.lock:
-            now = time.time()
-            payload = {"robot_id": self.robot_id}
-            if not alive and self.status is SessionStatus.RUNNING:
-                self._append([NewEvent(EventKind.ROBOT_LOST, "zenoh", payload, now)])
-                self._set_status(SessionStatus.PAUSED, now)
-            elif alive and self.status is SessionStatus.PAUSED:
-                self._append([NewEvent(EventKind.ROBOT_RETURNED, "zenoh", payload, now)])
-                self._sent_goal = None  # a restarted robot has forgotten its route
-                self._set_status(SessionStatus.RUNNING, now)
-        self.hub.publish({"type": "robots", "robots": self.robots()})

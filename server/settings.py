@@ -17,6 +17,9 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from robot_agent.zenoh_config import ZenohSettings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+#: Policy loop rates a session may ask for [Hz]: below, a step every 100 s is no search;
+#: above, a step cannot finish within its period (and 1/rate must stay a usable timeout).
+RATE_HZ_MIN, RATE_HZ_MAX = 0.01, 50.0
 
 
 def split_csv(text: str) -> tuple[str, ...]:
@@ -48,7 +51,14 @@ class Settings(BaseSettings):
     zenoh_tls_root_ca: Path | None = None
     zenoh_tls_cert: Path | None = None
     zenoh_tls_key: Path | None = None
-    policy_rate_hz: float = Field(default=2.0, gt=0.0, le=50.0)
+    policy_rate_hz: float = Field(default=2.0, ge=RATE_HZ_MIN, le=RATE_HZ_MAX)
+    odom_stale_s: float = Field(
+        default=1.0, gt=0.0, le=60.0,
+        description="a running session's cop whose last odometry is older than this pauses "
+        "the session (no viewcone is fused from a frozen pose) until odometry is fresh again")
+    robot_max_speed_mps: float = Field(
+        default=2.0, gt=0.0, le=100.0,
+        description="odometry implying a faster move than this (plus 0.5 m) is refused")
     question_refresh_s: float = Field(default=15.0, gt=0.0)
     robot_grace_s: float = Field(
         default=10.0, gt=0.0,
@@ -70,7 +80,8 @@ class Settings(BaseSettings):
     viser_exp_port: int = Field(default=0, ge=0, le=65535,
                                 description="experimenter scene's loopback port (0: any free one)")
 
-    @field_validator("policy_rate_hz", "question_refresh_s", "robot_grace_s")
+    @field_validator("policy_rate_hz", "question_refresh_s", "robot_grace_s", "odom_stale_s",
+                     "robot_max_speed_mps")
     @classmethod
     def _finite(cls, v: float) -> float:
         if not math.isfinite(v):

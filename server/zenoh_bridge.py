@@ -3,8 +3,10 @@
 One Zenoh session for the whole server. Subscribers decode every sample through
 :class:`robot_agent.wire.WireStats` (malformed or unknown messages are counted and logged, never
 raised), keep the latest pose and frame of each agent, and tell listeners about detections and
-presence changes (liveliness tokens). Zenoh callbacks run on Zenoh's threads: they only update
-state under a lock and call listeners, which must be quick and thread-safe.
+presence changes (liveliness tokens). Odometry also passes :class:`server.odom_gate.OdomGate`
+(map bounds, stamps, speed): refusals are counted in ``odom_stats``. Zenoh callbacks run on
+Zenoh's threads: they only update state under a lock and call listeners, which must be quick
+and thread-safe.
 """
 
 from __future__ import annotations
@@ -20,11 +22,13 @@ import zenoh
 
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
+from server.odom_gate import Bounds, OdomGate, OdomLimits
 
 log = logging.getLogger(__name__)
 PresenceListener = Callable[[str, str, bool], None]  # (kind, id, alive)
 DetectionListener = Callable[[wire.Detection], None]
 TruthListener = Callable[[wire.RobberTruth], None]
+BoundsOf = Callable[[str], Bounds | None]  # robot id -> the map it drives in, if known
 
 
 @dataclass
@@ -35,6 +39,7 @@ class AgentState:
     alive: bool = False
     odom: wire.Odometry | None = None
     odom_rx_s: float | None = None  # wall time the last odometry arrived
+    odom_rx_mono: float | None = None  # the same on the monotonic clock (staleness)
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,9 +51,14 @@ class FrameEntry:
 class ZenohBridge:
     """Open with :meth:`start`, close with :meth:`close`; everything else is thread-safe."""
 
-    def __init__(self, settings: ZenohSettings, site: str) -> None:
+    def __init__(self, settings: ZenohSettings, site: str,
+                 odom_limits: OdomLimits | None = None) -> None:
         self.settings, self.site = settings, wire.validate_id(site, "site")
         self.stats = wire.WireStats()
+        #: Odometry that decoded: accepted by the gate, or rejected by reason.
+        self.odom_stats = wire.WireStats()
+        self.odom_gate = OdomGate(odom_limits)
+        self._bounds_of: BoundsOf = lambda _robot_id: None
         self.session: zenoh.Session | None = None
         self._lock = threading.Lock()
         self._agents: dict[tuple[str, str], AgentState] = {}
@@ -97,6 +107,10 @@ class ZenohBridge:
     def on_odometry(self, fn: Callable[[wire.Odometry], None]) -> None:
         self._odom_listeners.append(fn)
 
+    def set_odom_bounds(self, fn: BoundsOf) -> None:
+        """``fn(robot_id)``: the bounds odometry of that robot must fall in (None: no check)."""
+        self._bounds_of = fn
+
     def on_truth(self, fn: TruthListener) -> None:
         """Call ``fn`` with every robber truth message (experimenters' views only)."""
         self._truth_listeners.append(fn)
@@ -136,9 +150,17 @@ class ZenohBridge:
 
     def _handle(self, key: str, msg: wire.Message, now: float) -> None:
         if isinstance(msg, wire.Odometry):
+            bounds = self._bounds_of(msg.robot_id)
             with self._lock:
+                try:
+                    self.odom_gate.check(msg, bounds)
+                except wire.WireError as err:
+                    self.odom_stats.reject(err)
+                    return
+                self.odom_stats.accept()
                 a = self._agent("robot", msg.robot_id)
                 a.role, a.odom, a.odom_rx_s = "cop", msg, now
+                a.odom_rx_mono = time.monotonic()
             for fn in self._odom_listeners:
                 fn(msg)
         elif isinstance(msg, wire.Detection):
@@ -167,6 +189,8 @@ class ZenohBridge:
             a = self._agent(info.kind, info.id)
             changed = a.alive != alive
             a.alive = alive
+            if changed and info.kind == "robot":
+                self.odom_gate.reset(info.id)  # a robot that comes back may have been moved
         if changed:
             log.info("%s %s is %s", info.kind, info.id, "alive" if alive else "lost")
             for fn in self._presence:

@@ -49,6 +49,10 @@ def fill(store: EventStore) -> str:
                                       "n_mixands": 12}),
         ("robot_lost", "server", {"robot_id": "cop1"}),
         ("robot_returned", "server", {"robot_id": "cop1"}),
+        ("robot_stale", "server", {"robot_id": "cop1", "reason": "odometry 1.2 s old"}),
+        ("robot_fresh", "server", {"robot_id": "cop1"}),
+        ("policy_failed", "server", {"reason": "policy loop died: OverflowError"}),
+        ("policy_resumed", "server", {"reason": "a step finished"}),
         ("capture", "server", {"robot_id": "cop1", "x_m": 3.5, "y_m": 4.0, "detection_seq": 7}),
         ("session_stopped", "server", {"reason": "captured"}),
     ]
@@ -132,7 +136,7 @@ def test_reading_a_damaged_export_names_the_problem(store: EventStore, tmp_path:
     lines = (tmp_path / "events.jsonl").read_text().splitlines()
 
     (tmp_path / "events.jsonl").write_text("\n".join(lines[:-1]) + "\n")
-    with pytest.raises(ExportError, match=r"14 events but session\.json says n_events=15"):
+    with pytest.raises(ExportError, match=r"18 events but session\.json says n_events=19"):
         read_exported_events(tmp_path)
 
     bad = json.loads(lines[3])

@@ -200,7 +200,8 @@ def test_malformed_zenoh_messages_are_counted_not_fatal(env: tuple[TestClient, i
         h = wait_for(counted, what="rejections counted")
     assert h["status"] == "ok" and h["database"] == "ok" and h["zenoh"] == "ok"
     # The exact keys of HealthOut: none dropped, none added unnoticed.
-    assert set(h) == {"status", "database", "zenoh", "robots", "viser_port", "viser", "wire"}
+    assert set(h) == {"status", "database", "zenoh", "robots", "viser_port", "viser", "wire",
+                      "odometry", "failed_sessions"}
     assert h["viser_port"] is None  # raw loopback ports are never advertised
     # The one good odometry made cop1 known; no liveliness token was declared, so not alive.
     assert h["robots"] == [{"id": "cop1", "role": "cop", "alive": False}]

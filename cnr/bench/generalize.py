@@ -26,8 +26,12 @@ from cnr.experiment.episode import EpisodeResult
 from cnr.experiment.names import BASELINES, CONDITIONS, HIERARCHY
 from cnr.experiment.runner import BOOTSTRAP_SEED, bootstrap_ci, run_experiment
 from maps.model import Map
-from server.policy_file import (default_policy_path, load_policy_set, module_digests,
-                                write_policy_set)
+from server.policy_file import (
+    default_policy_path,
+    load_policy_set,
+    module_digests,
+    write_policy_set,
+)
 
 #: The pooled comparisons the issue names, besides "hierarchy:both - <baseline>" for each one.
 CONDITION_PAIRS = (("both", "push_only"), ("both", "pull_only"), ("pull_only", "no_human"),

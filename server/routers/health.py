@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
+from pydantic import Field
 
 from maps.model import Map
 from robot_agent.wire import camera_id_for
@@ -17,9 +18,13 @@ router = APIRouter(tags=["health", "maps"])
 
 class HealthOut(Health):
     """Health plus where the 3-D scenes are served (paths behind the token check; their raw
-    loopback ports bypass it and are never advertised, so ``viser_port`` stays null)."""
+    loopback ports bypass it and are never advertised, so ``viser_port`` stays null), the
+    odometry the plausibility gate accepted and refused (by reason), and the sessions whose
+    policy loop failed (any makes the status ``degraded``)."""
 
     viser: dict[str, str] | None = None
+    odometry: dict[str, object] = Field(default_factory=dict)
+    failed_sessions: list[dict[str, str]] = Field(default_factory=list)
 
 
 @router.get("/health", response_model=HealthOut)
@@ -37,10 +42,14 @@ def health(request: Request) -> dict[str, Any]:
     robots = [] if bridge is None else [
         {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
     ]
-    ok = database == "ok" and zenoh == "ok"
+    manager = getattr(state, "manager", None)
+    failed = [] if manager is None else manager.failed()
+    ok = database == "ok" and zenoh == "ok" and not failed
     return {"status": "ok" if ok else "degraded", "database": database, "zenoh": zenoh,
             "robots": robots, "viser_port": None, "viser": getattr(state, "scene_paths", None),
-            "wire": {} if bridge is None else bridge.stats.snapshot()}
+            "wire": {} if bridge is None else bridge.stats.snapshot(),
+            "odometry": {} if bridge is None else bridge.odom_stats.snapshot(),
+            "failed_sessions": failed}
 
 
 @router.get("/whoami")

@@ -26,7 +26,8 @@ def session_json(s: LiveSession) -> dict[str, Any]:
     r = s.record
     end = r.stopped_s if r.stopped_s is not None else time.time()
     return {
-        "id": r.id, "map": r.map_name, "condition": r.condition.value, "status": s.status.value,
+        "id": r.id, "map": r.map_name, "condition": r.condition.value, "status": s.status_text,
+        "status_reason": s.status_reason,
         "created_s": r.created_s, "started_s": r.started_s, "stopped_s": r.stopped_s,
         "robots": s.robots(), "elapsed_s": None if r.started_s is None else end - r.started_s,
         "planner": s.planner.name,

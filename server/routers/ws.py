@@ -32,8 +32,8 @@ async def session_ws(websocket: WebSocket, session_id: str) -> None:
     await websocket.accept()
     sub = session.hub.subscribe(asyncio.get_running_loop())
     try:
-        await websocket.send_json({"type": "status", "status": session.status.value,
-                                   "role": role.value})
+        await websocket.send_json({"type": "status", "status": session.status_text,
+                                   "reason": session.status_reason, "role": role.value})
         await websocket.send_json({"type": "belief", **session.belief_message()})
         await websocket.send_json({"type": "questions", "questions": session.questions()})
         await websocket.send_json({"type": "robots", "robots": session.robots()})
