@@ -33,6 +33,8 @@ STALL_PERIODS = 3
 #: How often the manager's watchdog checks every session; with the default 1 s staleness a
 #: frozen robot is noticed within about 1.1 s.
 WATCH_PERIOD_S = 0.1
+#: The longest the watchdog waits for a session's lock (a step may hold it that long).
+LOCK_WAIT_S = 0.3
 
 
 class InputRefused(ValueError):
@@ -190,20 +192,30 @@ class Supervised:
         return None
 
     def watch(self, now_mono: float | None = None) -> None:
-        """The watchdog's check: odometry staleness, a lost robot back, a dead or stuck loop."""
+        """The watchdog's check: odometry staleness, a lost robot back, a dead or stuck loop.
+
+        Looked at without the lock first (the common case, nothing to do, never waits for a
+        step); the lock is taken only to act, and not waited for past a step that is stuck.
+        """
         now = time.monotonic() if now_mono is None else now_mono
-        if not self.lock.acquire(timeout=WATCH_PERIOD_S / 2):
-            # A step is holding the lock: if it is stuck, say so without waiting for it.
-            self.stalled = self._loop_problem(now)
+        if self.status not in (SessionStatus.RUNNING, SessionStatus.PAUSED):
+            return
+        agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
+        stale = self._odometry_problem(agent, now) is not None
+        loop = self._loop_problem(now)
+        back = LOST in self.holds and agent is not None and agent.alive
+        if stale == (STALE in self.holds) and loop is None and not back and not self.stalled:
+            return
+        if not self.lock.acquire(timeout=LOCK_WAIT_S):
+            self.stalled = loop  # a step holds the lock: say so without waiting for it
             return
         try:
             if self.status not in (SessionStatus.RUNNING, SessionStatus.PAUSED):
                 return
-            agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
             self._check_odometry(agent, now)
-            if LOST in self.holds and agent is not None and agent.alive:
+            if back:
                 self.presence(True)  # its token came back while no listener was told
-            problem = self.stalled or self._loop_problem(now)
+            problem = self._loop_problem(time.monotonic()) or self.stalled
             self.stalled = None
             if problem is not None:
                 self._hold(FAILED, problem, NewEvent(EventKind.POLICY_FAILED, "server",
@@ -214,6 +226,10 @@ class Supervised:
     def _step_done(self) -> None:
         """A step finished (caller holds the lock): a failed loop works again."""
         self.beat_mono = time.monotonic()
+        if self.stalled is not None:  # seen while this step held the lock: log it now
+            stalled, self.stalled = self.stalled, None
+            self._hold(FAILED, stalled, NewEvent(EventKind.POLICY_FAILED, "server",
+                                                 {"reason": stalled}, time.time()))
         if FAILED in self.holds:
             self._release(FAILED, NewEvent(EventKind.POLICY_RESUMED, "server",
                                            {"reason": "a policy step finished again"},
