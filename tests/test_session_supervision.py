@@ -22,6 +22,10 @@ from maps.model import Map
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
 from server.app import create_app
+from server.chaos_probes import rig
+from server.event_payloads import Condition
+from server.planner import FallbackPlanner
+from server.session_supervision import LOST, STALE
 from server.sessions import LiveSession
 
 pytestmark = pytest.mark.slow
@@ -201,3 +205,67 @@ def test_an_absurd_rate_is_refused_naming_the_field(env: tuple[TestClient, zenoh
     assert r.status_code == 422 and "rate_hz" in r.text and literal in r.text.replace(
         "1e-03", "0.001"), r.text
     assert c.get("/api/sessions", headers=EX_H).json() == []
+
+
+def test_a_robot_that_comes_back_is_judged_afresh(env: tuple[TestClient, zenoh.Session],
+                                                 map_a: Map) -> None:
+    """Restarted elsewhere, with a clock behind: its odometry is not 'stamped in the past'."""
+    c, zs = env
+    p, t = map_a.cop_start, time.time()
+    good = wire.Odometry(robot_id="cop1", stamp_s=t, x_m=p.x_m, y_m=p.y_m,
+                         heading_rad=p.heading_rad, v_mps=0.0, omega_rps=0.0)
+    key = wire.liveliness_key("lab", "robot", "cop1")
+
+    def odometry() -> dict[str, Any]:
+        return dict(c.get("/api/health").json()["odometry"])
+
+    token = zs.liveliness().declare_token(key)
+    zs.put(wire.odom_key("lab", "cop1"), wire.encode(good))
+    wait_for(lambda: odometry().get("accepted") == 1, what="the first odometry")
+    token.undeclare()
+    wait_for(lambda: not c.get("/api/health").json()["robots"][0]["alive"], what="robot lost")
+    token = zs.liveliness().declare_token(key)
+    wait_for(lambda: c.get("/api/health").json()["robots"][0]["alive"], what="robot back")
+    zs.put(wire.odom_key("lab", "cop1"), wire.encode(good.model_copy(update={
+        "stamp_s": t - 100.0, "x_m": p.x_m - 3.0})))
+    wait_for(lambda: odometry().get("accepted") == 2, what="its odometry accepted")
+    assert odometry()["rejected"] == {}
+    token.undeclare()
+
+
+def _odom(zs: zenoh.Session, world: Map, stamp: float) -> None:
+    p = world.cop_start
+    zs.put(wire.odom_key("lab", "cop1"), wire.encode(wire.Odometry(
+        robot_id="cop1", stamp_s=stamp, x_m=p.x_m, y_m=p.y_m, heading_rad=p.heading_rad,
+        v_mps=0.0, omega_rps=0.0)), congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def test_a_step_itself_refuses_a_stale_pose_and_a_paused_session(map_a: Map) -> None:
+    """Without the watchdog (a session the manager does not watch), each step checks too."""
+    with rig(odom_stale_s=0.3) as r, ZenohSettings.agent_default(r.endpoint).open() as zs:
+        rec = r.store.create_session("mapA", map_a.digest, Condition.PUSH_ONLY, stamp_s=0.0,
+                                     params={"robot_id": "cop1", "rate_hz": 0.01})
+        live = LiveSession(rec, map_a, r.store, r.bridge, FallbackPlanner(map_a),
+                           rate_hz=0.01, question_refresh_s=15.0, odom_stale_s=0.3)
+        live.start()
+        live.stop_loop()  # steps by hand only
+
+        def steps() -> int:
+            return sum(e.kind == "belief_summary" for e in r.store.events(live.id))
+
+        _odom(zs, map_a, time.time())
+        wait_for(lambda: r.bridge.robot("cop1") is not None, what="odometry")
+        live.tick()
+        assert steps() == 1 and live.log.cop_pose is not None
+        time.sleep(0.4)  # past the 0.3 s staleness, on purpose
+        live.tick()
+        assert steps() == 1 and live.status_text == "paused" and STALE in live.holds
+        _odom(zs, map_a, time.time() + 1.0)
+        wait_for(lambda: live._odometry_problem(r.bridge.robot("cop1"), time.monotonic())
+                 is None, what="fresh odometry")
+        live.presence(False)  # lost as well: fresh odometry alone must not let a step run
+        live.tick()
+        assert steps() == 1 and STALE not in live.holds and LOST in live.holds
+        live.presence(True)
+        live.tick()
+        assert steps() == 2 and live.status_text == "running"
