@@ -26,8 +26,9 @@ def test_replay_equal_is_the_bench_figure() -> None:
                         fail_planner_calls=frozenset()) is True
 
 
-def test_a_frozen_robot_is_noticed_by_its_stale_odometry_in_under_1_5_s() -> None:
-    ms = freeze_detect_ms()
+@pytest.mark.parametrize("rate_hz", [2.0, 0.2])  # 0.2 Hz: no step comes in time, the watchdog
+def test_a_frozen_robot_is_noticed_by_its_stale_odometry_in_under_1_5_s(rate_hz: float) -> None:
+    ms = freeze_detect_ms(rate_hz=rate_hz)
     # Not before the 1 s staleness (its last odometry is at most 0.1 s older than the freeze):
     # it is the odometry that noticed, not the 10 s Zenoh lease.
     assert 850.0 < ms < 1500.0
