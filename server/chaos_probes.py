@@ -134,7 +134,8 @@ def freeze_detect_ms(data_dir: Path | None = None, *, odom_stale_s: float = 1.0,
     """Milliseconds from SIGSTOP of a running robot process until its session pauses for stale
     odometry; then SIGCONT, and the session must run again (else TimeoutError). A slow policy
     loop (``rate_hz``) leaves the noticing to the watchdog."""
-    with rig(data_dir, odom_stale_s=odom_stale_s, rate_hz=rate_hz) as r, robot_process(r.endpoint) as proc:
+    with rig(data_dir, odom_stale_s=odom_stale_s, rate_hz=rate_hz) as r, \
+            robot_process(r.endpoint) as proc:
         session = _running_with_robot(r, start_timeout_s)
         os.kill(proc.pid, signal.SIGSTOP)
         t0 = time.monotonic()

@@ -98,7 +98,7 @@ class ExperimenterPage {
       const done = FINISHED.has(s.status);
       const robots = (s.robots || []).map((r) => `<span class="chip ${r.alive ? "ok" : "bad"}">${esc(r.id)}${r.alive ? "" : " lost"}</span>`).join(" ");
       const acts = [
-        s.status === "created" ? `<button type="button" data-act="start">Start</button>` : "",
+        s.status === "created" || s.status === "failed" ? `<button type="button" data-act="start">Start</button>` : "",
         !done && s.status !== "created" ? `<button type="button" data-act="stop">Stop</button>` : "",
         `<a href="operator.html?session=${encodeURIComponent(s.id)}">panel</a>`,
         ...["jsonl", "csv", "parquet"].map((f) => `<button type="button" data-act="export-${f}">${f}</button>`),

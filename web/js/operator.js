@@ -215,7 +215,7 @@ class OperatorPage {
         break;
       }
       case "status":
-        this.status.setStatus(m.status);
+        this.status.setStatus(m.status, m.reason);
         this.applyInputsOpen(m.status);
         if (m.started_s !== undefined) this.refreshSession();
         break;

@@ -8,7 +8,7 @@ const CONNECTION = {
   closed: ["offline", "bad"],
   refused: ["refused", "bad"],
 };
-const STATUS_CLASS = { running: "ok", paused: "warn", created: "", stopped: "bad", captured: "ok" };
+const STATUS_CLASS = { running: "ok", paused: "warn", failed: "bad", created: "", stopped: "bad", captured: "ok" };
 
 export class StatusBar {
   constructor(root) {
@@ -27,16 +27,18 @@ export class StatusBar {
 
   setSession(s) {
     this.el.condition.textContent = s.condition.replace("_", " ");
-    this.setStatus(s.status);
+    this.setStatus(s.status, s.status_reason);
     this.started = s.elapsed_s == null ? null : { elapsed_s: s.elapsed_s, at_ms: performance.now() };
     if (s.robots) this.setRobots(s.robots);
     this.tick();
   }
 
-  setStatus(status) {
+  setStatus(status, reason = null) {
     this.status = status;
     this.stopped = status === "stopped" || status === "captured";
-    this.el.status.textContent = status;
+    // Why it is paused or failed (stale odometry, lost robot, policy loop), from the server.
+    this.el.status.textContent = reason ? `${status}: ${reason}` : status;
+    this.el.status.title = reason || "";
     this.el.status.className = `chip ${STATUS_CLASS[status] ?? ""}`;
     this.el.status.dataset.value = status;
   }
@@ -64,7 +66,7 @@ export class StatusBar {
       this.el.elapsed.textContent = "not started";
       return;
     }
-    const live = this.status === "running" || this.status === "paused";
+    const live = this.status === "running" || this.status === "paused" || this.status === "failed";
     const extra = live ? (performance.now() - this.started.at_ms) / 1000 : 0;
     this.el.elapsed.textContent = fmtDuration(this.started.elapsed_s + extra);
   }
