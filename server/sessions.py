@@ -159,11 +159,12 @@ class LiveSession(Supervised):
         """Fuse what arrived, plan, ask, publish the waypoint."""
         t0 = time.monotonic()
         with self.lock:
-            if not self._may_step():
+            if self.status not in (SessionStatus.RUNNING, SessionStatus.PAUSED):
                 return
             agent = self.bridge.robot(self.robot_id) if self.bridge is not None else None
-            if not self._check_odometry(agent, t0):
-                return  # paused: a stale pose must not be fused as "nothing seen here"
+            # Stale: paused, a frozen pose must not be fused as "nothing seen here".
+            if not self._check_odometry(agent, t0) or not self._may_step():
+                return
             now = time.time()
             odom = agent.odom if agent is not None else None
             first: list[NewEvent] = []
