@@ -3,7 +3,8 @@
 A running session pauses while anything *holds* it: its cop is lost (liveliness token gone),
 its odometry is stale (older than ``odom_stale_s``: a frozen robot still holds its token until
 the Zenoh lease ends, 10 s, while its frozen pose would be fused as "nothing seen here"), or its
-policy loop failed (died, or no step finished for :data:`STALL_PERIODS` periods). It runs again
+policy loop failed (died, or no step finished for :data:`STALL_PERIODS` periods, at least
+:data:`STALL_MIN_S`). It runs again
 when the last hold is released. Each hold and release is an event, so the log says why. The
 sessions table has no ``failed`` status: a failed session is stored as ``paused`` and shown as
 ``failed`` (:attr:`Supervised.status_text`) with its reason.
@@ -28,8 +29,9 @@ from server.zenoh_bridge import AgentState, ZenohBridge
 log = logging.getLogger(__name__)
 FINAL = (SessionStatus.STOPPED, SessionStatus.CAPTURED)
 LOST, STALE, FAILED = "lost", "stale", "failed"
-#: A loop with no finished step for this many periods is failed.
-STALL_PERIODS = 3
+#: A loop with no finished step for this many periods, and at least STALL_MIN_S, is failed
+#: (the floor: at 50 Hz one slow first step, 0.8 s on a loaded machine, is no stall).
+STALL_PERIODS, STALL_MIN_S = 3, 2.0
 #: How often the manager's watchdog checks every session; with the default 1 s staleness a
 #: frozen robot is noticed within about 1.1 s.
 WATCH_PERIOD_S = 0.1
@@ -185,10 +187,10 @@ class Supervised:
             return f"policy loop died: {self.loop_error or 'its thread ended'}"
         period = 1.0 / self.rate_hz
         quiet = now_mono - self.beat_mono
-        if quiet > STALL_PERIODS * period:
+        if quiet > max(STALL_PERIODS * period, STALL_MIN_S):
             last = f"; last error: {self.loop_error}" if self.loop_error else ""
-            return (f"policy loop stalled: no step finished for {quiet:.1f} s "
-                    f"({STALL_PERIODS} periods of {period:g} s){last}")
+            return (f"policy loop stalled: no step finished for {quiet:.1f} s (limit "
+                    f"{STALL_PERIODS} periods of {period:g} s, at least {STALL_MIN_S:g} s){last}")
         return None
 
     def watch(self, now_mono: float | None = None) -> None:

@@ -90,7 +90,8 @@ def test_sigkill_loses_nothing_acknowledged_and_belief_is_rebuilt(tmp_path: Path
         kinds = {e["seq"]: e["kind"] for e in events}
         for seq, kind in acked.items():
             assert kinds.get(seq) == kind, f"acknowledged {kind} #{seq} lost"
-        assert c.get(f"/sessions/{sid}", headers=OP_H).json()["status"] == "running"
+        s = c.get(f"/sessions/{sid}", headers=OP_H).json()
+        assert s["status"] == "running", s  # with its status_reason if not
         last = [e for e in events if e["kind"] == "belief_summary"][-1]["payload"]
         live = c.get(f"/sessions/{sid}/belief", headers=OP_H).json()
         # Same code on the same logged inputs: identical floats. 1e-12 only allows for the
@@ -130,7 +131,8 @@ def test_a_robot_not_back_after_a_restart_is_marked_lost(tmp_path: Path) -> None
         sid = c.post("/sessions", json={"map": "mapA", "condition": "both"},
                      headers=EX_H).json()["id"]
         c.post(f"/sessions/{sid}/start", headers=EX_H)
-        assert c.get(f"/sessions/{sid}", headers=OP_H).json()["status"] == "running"
+        s = c.get(f"/sessions/{sid}", headers=OP_H).json()
+        assert s["status"] == "running", s  # with its status_reason if not
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     with server(tmp_path, port, rate_hz=2.0, robot_grace_s=1.0), \

@@ -25,7 +25,7 @@ from server.app import create_app
 from server.chaos_probes import rig
 from server.event_payloads import Condition
 from server.planner import FallbackPlanner
-from server.session_supervision import LOST, STALE
+from server.session_supervision import LOST, STALE, STALL_MIN_S, STALL_PERIODS
 from server.sessions import LiveSession
 
 pytestmark = pytest.mark.slow
@@ -162,7 +162,8 @@ def test_a_stuck_step_fails_the_session_within_three_periods_and_recovers(
     t0 = time.monotonic()
     wait_for(lambda: c.get("/api/health").json()["status"] == "degraded",
              what="health to degrade")
-    assert time.monotonic() - t0 < 3 * 0.25 + 0.5  # 3 periods at 4 Hz, plus the watch period
+    # 3 periods at 4 Hz are less than the 2 s floor; plus the watch period and some slack.
+    assert time.monotonic() - t0 < max(STALL_PERIODS * 0.25, STALL_MIN_S) + 0.5
     s = _session(c, sid)  # readable while the step holds the lock
     assert s["status"] == "failed" and "stalled" in s["status_reason"]
     live.step_fault = None
