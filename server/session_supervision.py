@@ -68,6 +68,7 @@ class Supervised:
     stalled: str | None  # a stall seen while the stuck step held the lock (not yet logged)
     _sent_goal: tuple[float, float] | None
     _thread: threading.Thread | None
+    _stop: threading.Event
 
     def _append(self, events: list[NewEvent]) -> list[int]:
         raise NotImplementedError
@@ -181,8 +182,8 @@ class Supervised:
 
     def _loop_problem(self, now_mono: float) -> str | None:
         thread = self._thread
-        if thread is None:
-            return None
+        if thread is None or self._stop.is_set():
+            return None  # not started, or being stopped on purpose
         if not thread.is_alive():
             return f"policy loop died: {self.loop_error or 'its thread ended'}"
         period = 1.0 / self.rate_hz

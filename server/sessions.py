@@ -100,9 +100,10 @@ class LiveSession(Supervised):
         if self._thread is None and self.status not in FINAL:
             self._stop.clear()
             self.beat_mono, self.loop_error = time.monotonic(), None
-            self._thread = threading.Thread(target=self._run, name=f"cnr-session-{self.id[:8]}",
-                                            daemon=True)
-            self._thread.start()
+            thread = threading.Thread(target=self._run, name=f"cnr-session-{self.id[:8]}",
+                                      daemon=True)
+            thread.start()  # before it is published: the watchdog takes "not alive" as dead
+            self._thread = thread
 
     def stop_loop(self) -> None:
         self._stop.set()
