@@ -27,6 +27,7 @@ from server.event_payloads import Condition
 from server.planner import FallbackPlanner
 from server.session_supervision import LOST, STALE, STALL_MIN_S, STALL_PERIODS
 from server.sessions import LiveSession
+from server.store import EventStore
 
 pytestmark = pytest.mark.slow
 
@@ -270,3 +271,15 @@ def test_a_step_itself_refuses_a_stale_pose_and_a_paused_session(map_a: Map) -> 
         live.presence(True)
         live.tick()
         assert steps() == 2 and live.status_text == "running"
+
+
+@pytest.mark.parametrize(("stored", "runs_at"), [(5e-324, 0.01), (1e9, 50.0), (2.0, 2.0)])
+def test_a_session_stored_with_an_absurd_rate_runs_at_a_sane_one(
+        tmp_path: Path, map_a: Map, stored: float, runs_at: float) -> None:
+    """Stored before the bound (5e-324 Hz killed its loop with an OverflowError)."""
+    with EventStore(tmp_path / "s.sqlite") as store:
+        rec = store.create_session("mapA", map_a.digest, Condition.PUSH_ONLY, stamp_s=0.0,
+                                   params={"robot_id": "cop1", "rate_hz": stored})
+        live = LiveSession(rec, map_a, store, None, FallbackPlanner(map_a), rate_hz=2.0,
+                           question_refresh_s=15.0)
+        assert live.rate_hz == runs_at
