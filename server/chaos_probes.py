@@ -143,6 +143,8 @@ def freeze_detect_ms(data_dir: Path | None = None, *, odom_stale_s: float = 1.0,
         os.kill(proc.pid, signal.SIGCONT)
         _until(lambda: session.status is SessionStatus.RUNNING, timeout_s,
                "the session to run again once the robot thaws")
+        proc.kill()
+        _gone(r, session, timeout_s)
         return (t1 - t0) * 1000.0
 
 
@@ -156,7 +158,16 @@ def kill_detect_ms(data_dir: Path | None = None, *, odom_stale_s: float = 1.0,
         t0 = time.monotonic()
         t1 = _until(lambda: bool({LOST, STALE} & set(session.holds)), timeout_s,
                     "the killed robot to be noticed")
+        _gone(r, session, timeout_s)
         return (t1 - t0) * 1000.0
+
+
+def _gone(r: Rig, session: LiveSession, timeout_s: float) -> None:
+    # Wait for the token's DELETE to be handled: in flight at teardown, it would reach a
+    # closed store (Zenoh's close does not wait for a running callback).
+    _until(lambda: LOST in session.holds, timeout_s, "the robot's liveliness token to vanish")
+    with session.lock:  # the hold's status change, under way, is done once this is free
+        pass
 
 
 # ---------------------------------------------------------------------------- replay

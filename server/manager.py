@@ -204,7 +204,8 @@ class SessionManager:
                 if s.status_text == "failed"]
 
     def _on_presence(self, kind: str, ident: str, alive: bool) -> None:
-        if kind == "robot":
+        # Closed: the store may be closing too; a robot leaving now is no session's news.
+        if kind == "robot" and not self._closed:
             for s in self._sessions_of(ident):
                 s.presence(alive)
 

@@ -122,10 +122,10 @@ class Supervised:
         if self.status not in (SessionStatus.RUNNING, SessionStatus.PAUSED):
             return
         new = cause not in self.holds
-        self.holds[cause] = reason
         if new:
             log.warning("session %s paused: %s", self.id, reason)
-            self._append([event])
+            self._append([event])  # committed before the hold shows
+        self.holds[cause] = reason
         if self.status is SessionStatus.RUNNING:
             self._set_status(SessionStatus.PAUSED, event.stamp_s)
         elif new:
