@@ -178,6 +178,9 @@ def test_lost_robot_is_shown(stack: Stack, tab: Tab) -> None:
         page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=false]', timeout=10000)
         assert "lost" in (page.text_content(f'[data-robot="{COP_ID}"]') or "")
         page.wait_for_selector("[data-status=status][data-value=paused]", timeout=10000)
+        # And why, as the server says it (lost, and its odometry stale soon after).
+        reason = page.get_attribute("[data-status=status]", "title") or ""
+        assert COP_ID in reason and "lost" in reason, reason
     finally:
         stack.cop.start()
     page.wait_for_selector(f'[data-robot="{COP_ID}"][data-alive=true]', timeout=10000)
