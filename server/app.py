@@ -28,6 +28,7 @@ from server.auth import Grants, Principal
 from server.checkpoints import CheckpointStore, checkpoint_path
 from server.manager import SessionManager
 from server.map_library import load_library
+from server.odom_gate import OdomLimits
 from server.planner import load_hierarchical
 from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
@@ -136,8 +137,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         store = EventStore(cfg.database_path)
         checkpoints = CheckpointStore(checkpoint_path(cfg.database_path),
                                       every_steps=cfg.checkpoint_steps)
-        bridge = ZenohBridge(zenoh_settings, cfg.site, max_agents=cfg.max_agents,
-                             max_frame_bytes=cfg.max_frame_bytes)
+        bridge = ZenohBridge(zenoh_settings, cfg.site,
+                             OdomLimits(max_speed_mps=cfg.robot_max_speed_mps),
+                             max_agents=cfg.max_agents, max_frame_bytes=cfg.max_frame_bytes)
         scenes: dict[str, Any] = {}
         manager: SessionManager | None = None
         solve_jobs: SolveJobs | None = None
@@ -155,7 +157,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 question_refresh_s=cfg.question_refresh_s,
                 default_robot_id=cfg.default_robot_id,
                 policy_dir=cfg.policy_dir or cfg.data_dir, scenes=list(scenes.values()),
-                robot_grace_s=cfg.robot_grace_s, checkpoints=checkpoints)
+                robot_grace_s=cfg.robot_grace_s, odom_stale_s=cfg.odom_stale_s,
+                checkpoints=checkpoints)
             app.state.store, app.state.bridge = store, bridge
             app.state.manager = manager
             app.state.maps = library
