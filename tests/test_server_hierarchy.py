@@ -12,6 +12,7 @@ from what the greedy fallback planner would have sent for the same inputs.
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +185,7 @@ def test_restart_resumes_from_a_checkpoint_to_the_replayed_belief(
             answered: set[str] = set()
 
             def enough_steps() -> bool:
+                cop.publish_odometry(time.time())  # fresh, or the session pauses as stale
                 for q in c.get(f"/api/sessions/{sid}/questions", headers=OP_H).json():
                     if q["id"] not in answered and len(answered) < 3:
                         c.post(f"/api/sessions/{sid}/questions/{q['id']}/answer",
