@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 import zenoh
 from fastapi.testclient import TestClient
-from test_server_support import EX_H, OP_H, free_port, settings, wait_for
+from test_server_support import EX_H, OP_H, OP_ID, free_port, settings, wait_for
 
 from maps.model import Map
 from robot_agent import wire
@@ -66,8 +66,8 @@ class Publisher:
 
 
 def _start(c: TestClient, condition: str = "both") -> str:
-    sid = c.post("/api/sessions", json={"map": "mapA", "condition": condition},
-                 headers=EX_H).json()["id"]
+    sid = c.post("/api/sessions", json={"map": "mapA", "condition": condition,
+                                        "operators": [OP_ID]}, headers=EX_H).json()["id"]
     assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).status_code == 200
     return str(sid)
 
@@ -132,7 +132,7 @@ def test_a_dead_policy_loop_fails_the_session_and_degrades_health(
     s = wait_for(lambda: (lambda s: s if s["status"] == "failed" else None)(_session(c, sid)),
                  what="the session to be marked failed")
     assert "policy loop died" in s["status_reason"] and "LoopKiller" in s["status_reason"]
-    h = c.get("/api/health").json()
+    h = c.get("/api/health", headers=EX_H).json()
     assert h["status"] == "degraded"
     assert h["failed_sessions"] == [{"id": sid, "reason": s["status_reason"]}]
     # An input is still taken (and kept) while failed.
@@ -142,7 +142,7 @@ def test_a_dead_policy_loop_fails_the_session_and_degrades_health(
     live.step_fault = None
     assert c.post(f"/api/sessions/{sid}/start", headers=EX_H).json()["status"] == "running"
     wait_for(lambda: live.log.pending_statements == 0, what="the kept input fused")
-    assert c.get("/api/health").json()["status"] == "ok"
+    assert c.get("/api/health", headers=EX_H).json()["status"] == "ok"
     kinds = _kinds(c, sid)
     assert kinds.count("policy_failed") == 1 and kinds.count("policy_resumed") == 1
 
@@ -161,7 +161,7 @@ def test_a_stuck_step_fails_the_session_within_three_periods_and_recovers(
     live.step_fault = hang
     wait_for(stuck.is_set, what="a step to hang")
     t0 = time.monotonic()
-    wait_for(lambda: c.get("/api/health").json()["status"] == "degraded",
+    wait_for(lambda: c.get("/api/health", headers=EX_H).json()["status"] == "degraded",
              what="health to degrade")
     # 3 periods at 4 Hz are less than the 2 s floor; plus the watch period and some slack.
     assert time.monotonic() - t0 < max(STALL_PERIODS * 0.25, STALL_MIN_S) + 0.5
@@ -170,7 +170,7 @@ def test_a_stuck_step_fails_the_session_within_three_periods_and_recovers(
     live.step_fault = None
     release.set()
     wait_for(lambda: _session(c, sid)["status"] == "running", what="the session to recover")
-    assert c.get("/api/health").json()["failed_sessions"] == []
+    assert c.get("/api/health", headers=EX_H).json()["failed_sessions"] == []
     kinds = _kinds(c, sid)
     assert kinds.index("policy_failed") < kinds.index("policy_resumed")
 
@@ -191,7 +191,7 @@ def test_absurd_odometry_is_counted_and_never_becomes_the_pose(
                congestion_control=zenoh.CongestionControl.BLOCK)
     want = {"odom_outside_map": 1, "odom_heading": 1, "odom_stamp_back": 1, "odom_too_fast": 1}
     h = wait_for(lambda: (lambda h: h if h["odometry"]["rejected"] == want else None)(
-        c.get("/api/health").json()), what="the refusals counted")
+        c.get("/api/health", headers=EX_H).json()), what="the refusals counted")
     assert h["odometry"]["accepted"] == 1 and h["status"] == "ok"
     pose = _session(c, sid)["robots"][0]["pose"]
     assert pose == [p.x_m, p.y_m, p.heading_rad]
@@ -219,15 +219,17 @@ def test_a_robot_that_comes_back_is_judged_afresh(env: tuple[TestClient, zenoh.S
     key = wire.liveliness_key("lab", "robot", "cop1")
 
     def odometry() -> dict[str, Any]:
-        return dict(c.get("/api/health").json()["odometry"])
+        return dict(c.get("/api/health", headers=EX_H).json()["odometry"])
 
     token = zs.liveliness().declare_token(key)
     zs.put(wire.odom_key("lab", "cop1"), wire.encode(good))
     wait_for(lambda: odometry().get("accepted") == 1, what="the first odometry")
     token.undeclare()
-    wait_for(lambda: not c.get("/api/health").json()["robots"][0]["alive"], what="robot lost")
+    wait_for(lambda: not c.get("/api/health", headers=EX_H).json()["robots"][0]["alive"],
+             what="robot lost")
     token = zs.liveliness().declare_token(key)
-    wait_for(lambda: c.get("/api/health").json()["robots"][0]["alive"], what="robot back")
+    wait_for(lambda: c.get("/api/health", headers=EX_H).json()["robots"][0]["alive"],
+             what="robot back")
     zs.put(wire.odom_key("lab", "cop1"), wire.encode(good.model_copy(update={
         "stamp_s": t - 100.0, "x_m": p.x_m - 3.0})))
     wait_for(lambda: odometry().get("accepted") == 2, what="its odometry accepted")

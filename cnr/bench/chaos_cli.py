@@ -15,6 +15,9 @@ def chaos(
     kills: Annotated[int, typer.Option(min=1, help="SIGKILLs of cnr serve.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Policy steps of the restart session.")] = (
         20_000),
+    slow: Annotated[int, typer.Option(min=1, help="Stalled HTTP clients held open at once.")] = (
+        5000),
+    detections: Annotated[int, typer.Option(min=1, help="Robot kills and freezes timed.")] = 5,
     work: Annotated[Path | None, typer.Option(help="Scratch folder (default: a temp dir).")] = (
         None),
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -36,7 +39,7 @@ def chaos(
                 tasks[label] = bar.add_task(label, total=total)
             bar.update(tasks[label], completed=done, total=total)
 
-        figures = run_chaos(kills, steps, work, progress)
+        figures = run_chaos(kills, steps, work, progress, slow=slow, detections=detections)
     if as_json:
         typer.echo(json.dumps(figures, indent=2, default=str))
         return
