@@ -75,7 +75,11 @@ services:
     network_mode: host
     environment:
       ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    # Authenticates as the ros2-bridge identity of deploy/zenohd.json5 (--cfg sets zenoh
+    # config keys; its value is JSON5, hence the quotes).
     command: ["--mode", "client", "--connect", "tcp/127.0.0.1:7447", "--no-multicast-scouting",
+              "--cfg", "transport/auth/usrpwd/user:\"ros2bridge\"",
+              "--cfg", "transport/auth/usrpwd/password:\"${CNR_ZENOH_PASSWORD_ROS2BRIDGE:?run cnr zenoh-acl --credentials}\"",
               "--namespace", "/cop2",
               "--pub-max-frequency", ".*/camera/image_raw/compressed=2"]
     depends_on:
@@ -83,6 +87,9 @@ services:
 
   ros2-adapter:
     <<: *cnr-image
+    environment:
+      CNR_ZENOH_USER: cop2
+      CNR_ZENOH_PASSWORD: ${CNR_ZENOH_PASSWORD_COP2:?run cnr zenoh-acl --credentials}
     command: ["cnr", "ros2", "--id", "cop2", "--namespace", "/cop2",
               "--zenoh-mode", "client", "--connect", "tcp/zenohd:7447"]
 

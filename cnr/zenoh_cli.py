@@ -11,11 +11,13 @@ from typing import Annotated
 
 import typer
 
-#: docker-compose's agents: the cop, the robber and map A's six cameras in one process.
+#: docker-compose's agents: the cop, the robber and map A's six cameras in one process, and
+#: the ROS 2 robot cop2 (its zenoh-bridge-ros2dds for namespace /cop2 and its cnr ros2).
 COMPOSE_IDENTITIES = (
     "cop1:cop", "robber1:robber",
     "cameras:camera:study-camera,hallway-camera,library-camera,billiard-room-camera,"
     "dining-room-camera,kitchen-camera",
+    "cop2:ros2-adapter", "ros2bridge:ros2-bridge:cop2",
 )
 COMPOSE_FILE_NOTE = (
     "Written by `cnr zenoh-acl` (robot_agent/zenoh_acl.py); regenerate, do not edit.\n"
@@ -27,8 +29,10 @@ def zenoh_acl(
     out: Annotated[Path, typer.Option(help="The router config file to write (JSON5).")],
     site: Annotated[str, typer.Option(help="Site name: the second chunk of every key.")] = "lab",
     identity: Annotated[list[str] | None, typer.Option(
-        "--identity", help="NAME:ROLE[:ID,ID...] (role cop, robber or camera; ids default "
-        "to NAME); default: docker-compose's cop1, robber1 and map A's cameras.")] = None,
+        "--identity", help="NAME:ROLE[:ID,ID...] (role cop, robber, camera, ros2-adapter "
+        "(a cop for a ROS 2 robot) or ros2-bridge (ids: its namespaces); ids default to "
+        "NAME); default: docker-compose's cop1, robber1, map A's cameras, the ROS 2 cop2 "
+        "and its bridge.")] = None,
     listen: Annotated[str, typer.Option(help="The router's listen endpoint.")]
     = "tcp/0.0.0.0:7447",
     dictionary_file: Annotated[str, typer.Option(

@@ -25,8 +25,12 @@ from typing import Any, Literal
 
 from robot_agent import wire
 
-Role = Literal["cop", "robber", "camera"]
-ROLES: tuple[Role, ...] = ("cop", "robber", "camera")
+Role = Literal["cop", "robber", "camera", "ros2-adapter", "ros2-bridge"]
+ROLES: tuple[Role, ...] = ("cop", "robber", "camera", "ros2-adapter", "ros2-bridge")
+#: The ROS 2 topics on ``zenoh-bridge-ros2dds`` keys (``<namespace>/<topic>``, the adapter's
+#: default names, ``robot_agent/ros2_adapter.py``): what the robot sends, what it is sent.
+ROS2_FROM_ROBOT = ("odom", "cnr/detection", "camera/image_raw/compressed")
+ROS2_TO_ROBOT = ("goal_pose", "cnr/path")
 #: The server's identity when it is a client of a router (docker-compose).
 SERVER_USER = "server"
 #: usrpwd dictionary lines are ``user:password``: neither may hold ``:`` or a line break.
@@ -36,13 +40,18 @@ PUBLISHES: dict[Role, tuple[str, ...]] = {
     "cop": ("odom", "detection", "frame"),
     "robber": ("truth",),
     "camera": ("frame",),
+    "ros2-adapter": ("odom", "detection", "frame"),  # a cop, speaking for a ROS 2 robot
+    "ros2-bridge": (),
 }
 
 
 @dataclass(frozen=True, slots=True)
 class Identity:
     """One authenticated agent process: its user name (also its TLS certificate's common
-    name), its role, and the ids it speaks for (a cop's robot id; the cameras it runs)."""
+    name), its role, and the ids it speaks for (a cop's robot id; the cameras it runs). A
+    ``ros2-adapter`` is a cop whose robot is the ROS 2 one under the namespace named like its
+    id (``cop1`` -> ``/cop1``); a ``ros2-bridge`` (``zenoh-bridge-ros2dds``) speaks for the
+    namespaces in its ids and touches no cnr key."""
 
     name: str
     role: Role
@@ -65,6 +74,10 @@ class Identity:
     def kind(self) -> str:
         return "camera" if self.role == "camera" else "robot"
 
+    @property
+    def is_cop(self) -> bool:
+        return self.role in ("cop", "ros2-adapter")
+
     @classmethod
     def parse(cls, text: str) -> Identity:
         """``NAME:ROLE[:ID,ID...]`` (ids default to the name), e.g. ``cop1:cop``,
@@ -86,6 +99,23 @@ def _subjects(name: str) -> list[dict[str, Any]]:
             {"id": f"{name}-cert", "cert_common_names": [name]}]
 
 
+def _ros2_rules(name: str, namespaces: Iterable[str], bridge: bool) -> list[dict[str, Any]]:
+    """The ROS 2 side of one robot: the bridge puts what the robot sends and subscribes to
+    what it is sent; the adapter the other way round. Each must also hear the other's
+    subscriptions (egress), as with the server's."""
+    ns = list(namespaces)
+    sends = [f"{n}/{t}" for n in ns for t in ROS2_FROM_ROBOT]
+    sent = [f"{n}/{t}" for n in ns for t in ROS2_TO_ROBOT]
+    put, sub = (sends, sent) if bridge else (sent, sends)
+    return [
+        _rule(f"{name}-ros2-publish", ["put"], "ingress", put),
+        _rule(f"{name}-ros2-subscribe", ["declare_subscriber"], "ingress", sub),
+        _rule(f"{name}-ros2-receive", ["put"], "egress", sub),
+        _rule(f"{name}-ros2-hear-subscribers", ["declare_subscriber"], "egress",
+              [f"{n}/**" for n in ns]),
+    ]
+
+
 def access_control(site: str, identities: Iterable[Identity],
                    server_user: str = SERVER_USER) -> dict[str, Any]:
     """The ``access_control`` section for ``site``: each identity publishes only its own keys
@@ -105,6 +135,13 @@ def access_control(site: str, identities: Iterable[Identity],
     policies: list[dict[str, Any]] = []
     for ident in idents:
         n, kind = ident.name, ident.kind
+        if ident.role == "ros2-bridge":
+            mine = _ros2_rules(n, ident.ids, bridge=True)
+            rules += mine
+            subjects += _subjects(n)
+            policies.append({"id": f"{n}-policy", "rules": [r["id"] for r in mine],
+                             "subjects": [s["id"] for s in _subjects(n)]})
+            continue
         own = [f"{wire.PREFIX}/{site}/{kind}/{i}" for i in ident.ids]
         mine = [
             _rule(f"{n}-publish", ["put"], "ingress",
@@ -114,11 +151,13 @@ def access_control(site: str, identities: Iterable[Identity],
             _rule(f"{n}-hear-subscribers", ["declare_subscriber",
                                             "declare_liveliness_subscriber"], "egress", everything),
         ]
-        if ident.role == "cop":
+        if ident.is_cop:
             waypoints = [f"{k}/waypoint" for k in own]
             mine += [_rule(f"{n}-subscribe-waypoints", ["declare_subscriber"], "ingress",
                            waypoints),
                      _rule(f"{n}-receive-waypoints", ["put"], "egress", waypoints)]
+        if ident.role == "ros2-adapter":
+            mine += _ros2_rules(n, ident.ids, bridge=False)
         rules += mine
         subjects += _subjects(n)
         policies.append({"id": f"{n}-policy", "rules": [r["id"] for r in mine],

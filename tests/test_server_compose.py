@@ -15,7 +15,8 @@ import yaml
 COMPOSE = Path(__file__).resolve().parents[1] / "docker-compose.yml"
 ROUTER = "tcp/zenohd:7447"
 ENV = {"CNR_OPERATOR_TOKENS": "a", "CNR_EXPERIMENTER_TOKENS": "b",
-       **{f"CNR_ZENOH_PASSWORD_{n}": "p" for n in ("SERVER", "COP1", "ROBBER1", "CAMERAS")}}
+       **{f"CNR_ZENOH_PASSWORD_{n}": "p" for n in ("SERVER", "COP1", "ROBBER1", "CAMERAS",
+                                                    "COP2", "ROS2BRIDGE")}}
 
 
 def _services() -> dict[str, Any]:

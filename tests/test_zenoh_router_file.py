@@ -31,7 +31,7 @@ def test_checked_in_file_is_what_cnr_zenoh_acl_writes(tmp_path: Path) -> None:
     assert out.read_text() == ROUTER_FILE.read_text()  # regenerate with `cnr zenoh-acl`
     users = dict(line.split(":", 1) for line in
                  (tmp_path / "secrets" / "credentials.txt").read_text().splitlines())
-    assert set(users) == {"server", "cop1", "robber1", "cameras"}
+    assert set(users) == {"server", "cop1", "robber1", "cameras", "cop2", "ros2bridge"}
     env = (tmp_path / "secrets" / "passwords.env").read_text()
     assert f"CNR_ZENOH_PASSWORD_COP1={users['cop1']}\n" in env
     compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]
