@@ -67,6 +67,12 @@ def test_adapter_forwards_rejects_and_keeps_running(
     inbox = Inbox(a)
     with Ros2Adapter(a, "lab", "cop1", "/cop1", frame_hz=0.0) as ad:
         wait_for(lambda: "cnr/lab/robot/cop1/alive" in inbox.alive, what="liveliness token")
+        # The token says the adapter runs, not that r has learnt of its subscribers yet: puts
+        # before that go nowhere. Warm up until one odometry is through, then count afresh.
+        warm = fake.cdr(fake.odometry(49.0, 0.5, 0.5, 0.0, 0.0, 0.0))
+        wait_for(lambda: r.put("cop1/odom", warm) or ad.forwarded["odom"] > 0,
+                 what="the adapter's subscribers reachable", poll_s=0.1)
+        wait_for(lambda: inbox.of(wire.Odometry), what="the warm-up odometry forwarded")
         good = fake.cdr(fake.odometry(50.0, 1.0, 2.0, 0.3, 0.1, 0.0))
         bad = [
             ("cop1/odom", good[:-9]),  # truncated
@@ -84,12 +90,18 @@ def test_adapter_forwards_rejects_and_keeps_running(
         r.put("cop1/odom", good)
         r.put("cop1/cnr/detection", fake.cdr(fake.point(51.0, 3.0, 4.0)))
         r.put("cop1/camera/image_raw/compressed", fake.cdr(fake.image(52.0, fake.jpeg())))
-        wait_for(lambda: len(inbox.msgs) == 3, what="odometry, detection and frame forwarded")
-        (o,), (d,), (f,) = (inbox.of(k) for k in (wire.Odometry, wire.Detection, wire.Frame))
+
+        def latest() -> list[Any] | None:  # warm-up odometry may still trickle in
+            odom = [m for m in inbox.of(wire.Odometry) if m.stamp_s == 50.0]
+            found = [odom, inbox.of(wire.Detection), inbox.of(wire.Frame)]
+            return found if all(found) else None
+
+        (o,), (d,), (f,) = wait_for(latest, what="odometry, detection and frame forwarded")
         assert (o.x_m, o.y_m, o.stamp_s, o.v_mps) == (1.0, 2.0, 50.0, 0.1)
         assert (d.target_x_m, d.target_y_m, d.confidence) == (3.0, 4.0, 1.0)
         assert (f.source_id, f.width_px, f.pose_x_m) == ("cop1", 64, 1.0)
-        assert ad.forwarded == {"odom": 1, "detection": 1, "frame": 1}
+        assert (ad.forwarded["detection"], ad.forwarded["frame"]) == (1, 1)
+        assert ad.forwarded["odom"] >= 2  # the warm-up and the good one
     wait_for(lambda: inbox.alive.count("cnr/lab/robot/cop1/alive") == 2, what="token deleted")
 
 
