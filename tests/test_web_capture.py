@@ -58,7 +58,9 @@ def test_capture_confirmed_stays_closed_after_reload(stack: Stack, tab: Tab) -> 
                            " && document.body.dataset.connection === 'connected'", timeout=10000)
     page.wait_for_selector("[data-status=status][data-value=captured]", timeout=10000)
     assert page.evaluate("() => document.querySelector('dialog.capture').open") is False
-    tab.check_console()
+    # A camera frame requested as the capture landed answers 404 (a finished session serves
+    # no live frames); Chromium logs that. Any other error, and any 409, still fails.
+    tab.check_console(allowed=("status of 404",))
 
 
 def test_open_dialog_keeps_its_detection_and_is_not_modal(stack: Stack, tab: Tab) -> None:
