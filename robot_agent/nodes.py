@@ -203,7 +203,7 @@ class CopNode(_TruthListener):
         if pending is not None:
             self.waypoint = pending
             self.sim.set_waypoints(pending.points())
-            log.info("cop %s: waypoint (%.2f, %.2f) via %d point(s) for session %s", self.id,
+            log.debug("cop %s: waypoint (%.2f, %.2f) via %d point(s) for session %s", self.id,
                      pending.x_m, pending.y_m, len(pending.path), pending.session_id)
         pose = self.sim.step(dt_s)
         stamp = self.wall_clock()

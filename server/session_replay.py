@@ -51,6 +51,12 @@ class InputLog:
             self._statements.append(make_statement(
                 self.world, payload["positive"], payload["relation"], payload["reference"],
                 StatementSource.PUSH))
+            # The operator has just said what an open question asks: it is settled, not
+            # left listed to be answered a second time.
+            self.open_questions = [
+                q for q in self.open_questions
+                if (self.questions[q]["relation"], self.questions[q]["reference"])
+                != (payload["relation"], payload["reference"])]
         elif k is EventKind.QUESTION_ASKED:
             qid = payload["question_id"]
             self.questions[qid] = dict(payload)

@@ -206,3 +206,15 @@ def test_replayed_answers_move_the_belief_their_way(map_a: Map) -> None:
     prior = kitchen_mass(None)
     assert 0.0 < prior < 1.0  # the unconditioned prior is uncertain about the kitchen
     assert kitchen_mass("yes") > prior > kitchen_mass("no")
+
+
+def test_a_pushed_statement_settles_the_open_question_it_answers(feed: Feeder) -> None:
+    # Issue #16: a question stayed listed after the operator pushed its answer.
+    feed.ask("q1", "inside", "kitchen")
+    feed.ask("q2", "inside", "study")
+    feed.push(False, "inside", "kitchen")
+    assert feed.log.open_questions == ["q2"]
+    feed.push(True, "in front of", "desk")  # answers no open question
+    assert feed.log.open_questions == ["q2"]
+    step = feed.step()
+    assert len(step.statements) == 2 and "q1" not in feed.log.answered
