@@ -128,3 +128,4 @@ def test_plan_view_labels_do_not_overlap(stack: Stack, tab: Tab, size: tuple[int
     assert on_objects == [], f"room names under objects: {on_objects}"
     screenshot(page, f"labels-{size[0]}")
     tab.check_console()
+

@@ -16,6 +16,8 @@ export function sigmaEllipse(cov, nSigma = 2) {
   return { rx: nSigma * Math.sqrt(l1), ry: nSigma * Math.sqrt(l2), angle };
 }
 
+const MAX_DETECTION_MARKS = 3;
+
 export class MapView {
   /** Options: viewconeRangeM / viewconeHalfFovRad (the simulated cop's detector). */
   constructor(canvas, { viewconeRangeM = 1.5, viewconeHalfFovRad = Math.PI / 6 } = {}) {
@@ -383,7 +385,8 @@ export class MapView {
   drawDetections(ctx, X, Y, px) {
     ctx.strokeStyle = "#d00000";
     ctx.lineWidth = 3 * px;
-    for (const d of this.detections) {
+    // The newest few only: a robot reports ~4 a second, and 20 crosses pile into a blot.
+    for (const d of this.detections.slice(-MAX_DETECTION_MARKS)) {
       const cx = X(d.x_m);
       const cy = Y(d.y_m);
       ctx.beginPath();
