@@ -42,7 +42,10 @@ export function lineChart(canvas, { series, marks = [], xLabel = "", yLabel = ""
     const v = v0 + ((v1 - v0) * i) / 4;
     ctx.fillText(v.toFixed(2), 4, Y(v) + 4);
     const t = t0 + ((t1 - t0) * i) / 4;
-    ctx.fillText(`${(t - t0).toFixed(t1 - t0 < 10 ? 1 : 0)}`, X(t) - 8, cssH - pad.b + 14);
+    // The end ticks aligned inward: the last one was cut at the canvas's right edge.
+    ctx.textAlign = i === 0 ? "left" : i === 4 ? "right" : "center";
+    ctx.fillText(`${(t - t0).toFixed(t1 - t0 < 10 ? 1 : 0)}`, X(t), cssH - pad.b + 14);
+    ctx.textAlign = "left";
   }
   ctx.fillText(xLabel, cssW / 2 - 20, cssH - 6);
   if (title || yLabel) {
