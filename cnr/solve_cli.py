@@ -87,6 +87,7 @@ def solve(
         load_policy_set,
         write_policy_set,
     )
+    from server.solve_progress import progress_line
 
     console = Console(stderr=True, width=None if sys.stderr.isatty() else 120)
     try:
@@ -122,7 +123,7 @@ def solve(
 
         def progress(task: str, done: int, total: int) -> None:
             if progress_json:
-                sys.stderr.write(json.dumps({"task": task, "done": done, "total": total}) + "\n")
+                sys.stderr.write(progress_line(task, done, total))
                 sys.stderr.flush()
                 return
             bar.update(tasks[task], completed=done, total=total)

@@ -34,6 +34,7 @@ from server.scene_proxy import ViserProxy, mount_viser_proxy
 from server.sessions import InputRefused
 from server.settings import Settings
 from server.solve_jobs import SolveJobs
+from server.solve_progress import SolveProgress, SolvingFallback
 from server.store import EventStore
 from server.store_schema import UnknownSession
 from server.tickets import TICKET_TTL_S, Tickets
@@ -170,8 +171,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     raise RuntimeError(f"no usable policy for {world.name} in {policy_dir}")
                 manager.set_planner(world, planner)
 
+            def on_start(world: Any, progress: SolveProgress) -> None:
+                manager.set_planner(world, SolvingFallback(world, progress))
+
             app.state.solve_jobs = solve_jobs = SolveJobs(
-                policy_dir, on_solved, tuple(shlex.split(cfg.solve_args)))
+                policy_dir, on_solved, tuple(shlex.split(cfg.solve_args)), on_start)
             app.state.grants = Grants(store)
             restored = manager.restore()
             log.info("cnr server: %d session(s) restored from %s", restored, cfg.database_path)

@@ -119,7 +119,8 @@ def _solve_in_background(app: Any, settings: Settings, stopping: threading.Event
     # Its progress lines go to the API, the panel and (summarised) this console.
     progress = SolveProgress(world.name, [*world.room_names(), UPPER_TASK])
     manager.set_planner(world, SolvingFallback(world, progress))
-    proc = start_process([*CNR, "solve", demo_map.ref, "--out", str(path)], parent,
+    proc = start_process([*CNR, "solve", demo_map.ref, "--out", str(path), "--progress-json"],
+                         parent,
                          stderr=subprocess.PIPE)
     lines = (b.decode(errors="replace") for b in proc.stderr or ())
     threading.Thread(target=follow, args=(lines, progress, lambda m: print(m, flush=True)),

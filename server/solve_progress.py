@@ -1,8 +1,9 @@
 """How far a background ``cnr solve`` is, for the API, the panel and the demo's console.
 
-``cnr solve`` run off a terminal writes plain progress lines (``cnr/progress.py``:
-``<task>: <done>/<total> (<pct> %), <elapsed> s``, one task per room plus ``upper``).
-:func:`follow` reads them from the solver's stderr, keeps the latest count per task in a
+``cnr solve --progress-json`` writes one JSON line per report on stderr,
+:func:`progress_line` (``{"task": .., "done": .., "total": ..}``, one task per room plus
+``upper``). :func:`follow` reads them from the solver's stderr, keeps the latest count per
+task in a
 :class:`SolveProgress` and echoes one short line per tenth of the whole (and at least every
 ``every_s`` seconds), so the demo's console says how far the solve is instead of nothing.
 :class:`SolvingFallback` is the fallback planner carrying that progress, so a session's
@@ -11,7 +12,7 @@
 
 from __future__ import annotations
 
-import re
+import json
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -20,8 +21,10 @@ from typing import Any
 from maps.model import Map
 from server.planner import FallbackPlanner
 
-LINE = re.compile(r"^\s*(?P<task>\S.*?): (?P<done>\d+(?:\.\d+)?)/(?P<total>\d+(?:\.\d+)?) "
-                  r"\(\d+ %\), \d+ s$")
+
+def progress_line(task: str, done: int, total: int) -> str:
+    """One progress report of ``cnr solve --progress-json`` (the line, with its newline)."""
+    return json.dumps({"task": task, "done": done, "total": total}) + "\n"
 
 
 class SolveProgress:
@@ -36,11 +39,13 @@ class SolveProgress:
 
     def feed_line(self, line: str) -> bool:
         """Take one line of the solver's output; True if it was a progress line."""
-        m = LINE.match(line.rstrip("\n"))
-        if m is None:
+        try:
+            msg = json.loads(line)
+            task, done, total = str(msg["task"]), float(msg["done"]), float(msg["total"])
+        except (ValueError, TypeError, KeyError):
             return False
         with self._lock:
-            self._tasks[m["task"].strip()] = (float(m["done"]), float(m["total"]))
+            self._tasks[task] = (done, total)
         return True
 
     def finish(self, ok: bool, message: str = "") -> None:

@@ -74,10 +74,15 @@ def test_an_uploaded_map_is_solved_in_the_background(tmp_path: Path) -> None:
         up = c.post("/api/maps", headers=EX_H, json={"text": _yaml(name="annex")})
         assert up.status_code == 201, up.text
         assert up.json()["solve"]["state"] == "solving"
+        # Meanwhile a session on the map runs the fallback and says how far the solve is.
+        r = c.post("/api/sessions", json={"map": "annex", "condition": "both",
+                                          "operators": [OP_ID]}, headers=EX_H)
+        assert r.status_code == 201, r.text
+        assert r.json()["planner"] == "fallback" and r.json()["solve"]["map"] == "annex"
 
         def solved() -> dict | None:
             s = c.get("/api/maps/annex/solve", headers=OP_H).json()
-            assert s["solve"]["state"] != "failed", s["solve"]["error"]
+            assert s["solve"]["state"] != "failed", s["solve"]["message"]
             return s if s["solve"]["state"] == "done" else None
 
         s = wait_for(solved, timeout_s=240.0, what="the background solve", poll_s=0.5)

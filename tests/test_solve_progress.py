@@ -1,28 +1,23 @@
 """The background solve's progress (server/solve_progress.py) read from the very lines
-``cnr solve`` prints off a terminal (cnr/progress.py's LineProgress)."""
+``cnr solve --progress-json`` writes (``progress_line``)."""
 
 from __future__ import annotations
 
-import io
-
 import pytest
-from rich.console import Console
 
-from cnr.progress import LineProgress
 from maps.model import Map
 from server.planner import FallbackPlanner
-from server.solve_progress import SolveProgress, SolvingFallback, follow, solve_status
+from server.solve_progress import (
+    SolveProgress,
+    SolvingFallback,
+    follow,
+    progress_line,
+    solve_status,
+)
 
 
 def solver_lines(steps: list[tuple[str, int, int]]) -> list[str]:
-    out = io.StringIO()
-    bar = LineProgress(Console(file=out, width=120), every_s=1e9)
-    ids = {}
-    for task, done, total in steps:
-        if task not in ids:
-            ids[task] = bar.add_task(task, total=total)
-        bar.update(ids[task], completed=done, total=total)
-    return out.getvalue().splitlines(keepends=True)
+    return [progress_line(task, done, total) for task, done, total in steps]
 
 
 def test_progress_from_the_solvers_own_lines() -> None:
