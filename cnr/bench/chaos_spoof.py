@@ -54,7 +54,7 @@ def spoof_figures(count: int = 5) -> dict[str, Any]:
                     ZenohSettings(mode="client", connect=(endpoint,), username=user,
                                   password=password),
                     SITE, VICTIM, server=server, robot=robot, camera_id="attic-camera",
-                    count=count, settle_s=0.5)
+                    count=count, settle_s=0.5, timeout_s=30.0)  # 10 s was short under load
 
         for attacker in ATTACKERS:
             per[attacker or "anonymous"] = run(True, attacker).as_dict()
