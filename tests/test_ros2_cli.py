@@ -114,7 +114,9 @@ def test_cnr_ros2_runs_a_config_file_with_user_and_password(tmp_path: Path) -> N
             wait_for(both_forwarded, timeout_s=20.0, what="odometry of both robots", poll_s=0.2)
         finally:
             proc.send_signal(signal.SIGINT)
-            out = proc.communicate(timeout=20)[0].decode()
+            # Closing two adapters and the Zenoh session: ~1 s idle, over 20 s seen in a
+            # loaded CI run (the interpreter still printing its 5 s status lines meanwhile).
+            out = proc.communicate(timeout=90)[0].decode()
         assert proc.returncode == 0, out
         assert "ros2 tb4: turtle/odometry/filtered -> cnr/lab/robot/tb4/odom" in out
         wait_for(lambda: "False:cnr/lab/robot/tb4/alive" in alive, what="token released")

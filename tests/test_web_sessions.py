@@ -8,7 +8,7 @@ from test_server_support import wait_for
 from test_web_support import EXP, OP, Stack, Tab, open_panel, screenshot, sync_api
 
 from server.panel_links import panel_link
-from server.solve_progress import SolveProgress, SolvingFallback
+from server.solve_progress import SolveProgress, SolvingFallback, progress_line
 
 expect = sync_api.expect  # imported through test_web_support: skipped without Playwright
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
@@ -72,8 +72,8 @@ def test_planner_and_solve_progress_are_shown(stack: Stack, tab: Tab) -> None:
     world = manager.worlds["mapA"]
     before = manager.planner(world)
     progress = SolveProgress("mapA", ["upper", "study"])
-    progress.feed_line("upper: 300/300 (100 %), 11 s\n")
-    progress.feed_line("study: 15/30 (50 %), 20 s\n")
+    progress.feed_line(progress_line("upper", 300, 300))
+    progress.feed_line(progress_line("study", 15, 30))
     manager.set_planner(world, SolvingFallback(world, progress))
     try:
         sid = stack.new_session()
