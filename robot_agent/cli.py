@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -84,6 +85,10 @@ def _settings(connect: list[str] | None, listen: list[str] | None, zmode: ZMode,
 
 def _run_until_interrupted(node: AbstractContextManager[object],
                            describe: Callable[[], str]) -> None:
+    # A process started in the background by a non-interactive shell inherits SIGINT ignored,
+    # and Python then keeps it ignored: Ctrl-C and `kill -INT` must still stop an agent.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     stop = threading.Event()
     with node:
         try:
