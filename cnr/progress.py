@@ -9,6 +9,7 @@ and, elsewhere, writes one line per task at every tenth of its total (and at lea
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Protocol
 
@@ -75,3 +76,15 @@ def progress_bar(*columns: str | ProgressColumn, console: Console,
     if transient and not console.stderr:
         return LineProgress(Console(quiet=True))
     return LineProgress(console)
+
+
+def by_label(bar: Bar) -> Callable[[str, int, int], None]:
+    """A ``progress(label, done, total)`` callback that gives each new label its own task."""
+    tasks: dict[str, TaskID] = {}
+
+    def progress(label: str, done: int, total: int) -> None:
+        if label not in tasks:
+            tasks[label] = bar.add_task(label, total=total)
+        bar.update(tasks[label], completed=done, total=total)
+
+    return progress

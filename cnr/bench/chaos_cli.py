@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -26,19 +26,13 @@ def chaos(
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from cnr.bench.chaos import GOALS, run_chaos, verdicts
-    from cnr.progress import progress_bar
+    from cnr.progress import by_label, progress_bar
     from cnr.tables import results_table
 
     console = Console(stderr=True)
     with progress_bar(TextColumn("{task.description:>20}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console, transient=as_json) as bar:
-        tasks: dict[str, Any] = {}
-
-        def progress(label: str, done: int, total: int) -> None:
-            if label not in tasks:
-                tasks[label] = bar.add_task(label, total=total)
-            bar.update(tasks[label], completed=done, total=total)
-
+        progress = by_label(bar)
         figures = run_chaos(kills, steps, work, progress, slow=slow, detections=detections)
     if as_json:
         typer.echo(json.dumps(figures, indent=2, default=str))

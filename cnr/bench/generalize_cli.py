@@ -60,7 +60,7 @@ def generalize(
     from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
     from cnr.bench.generalize import GeneralizeSettings, plot_forest, run_generalize
-    from cnr.progress import progress_bar
+    from cnr.progress import by_label, progress_bar
     from server.policy_file import DATA_DIR
 
     worlds = _worlds(maps, quick)
@@ -71,13 +71,7 @@ def generalize(
     console = Console(stderr=True)
     with progress_bar(TextColumn("{task.description:>18}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console, transient=as_json) as bar:
-        tasks: dict[str, Any] = {}
-
-        def progress(label: str, done: int, total: int) -> None:
-            if label not in tasks:
-                tasks[label] = bar.add_task(label, total=total)
-            bar.update(tasks[label], completed=done, total=total)
-
+        progress = by_label(bar)
         figures = run_generalize(worlds, settings, folder, DATA_DIR, progress)
     png = plot_forest(figures, folder / "forest.png")
     if as_json:
