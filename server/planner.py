@@ -1,8 +1,10 @@
 """What the policy loop asks of a planner, the fallback planner, and the hierarchical adapter.
 
 The fallback drives the cop to the room holding the most probability mass (exact Gaussian
-mass over the room polygons) through the door waypoints, and asks "Is the robber inside
-<room>?" about the rooms whose mass is most uncertain (largest ``p (1 - p)``). When
+mass over the room polygons) through the door waypoints, searches it (its centroid, then
+sweep lanes, in a loop: ``policies.planning.room_sweep``, as the ``greedy_room`` baseline
+does), and asks "Is the robber inside <room>?" about the rooms whose mass is most uncertain
+(largest ``p (1 - p)``). When
 ``policies.planning.hierarchy`` exists and a solved policy file is found, :func:`make_planner`
 returns
 the hierarchical POMDP policy instead.
@@ -21,6 +23,7 @@ from policies.belief.observation_models import Relation
 from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture
 from policies.planning.room_paths import waypoints
+from policies.planning.room_sweep import next_goal, room_goals
 from server.policy_file import default_policy_path, load_policy_set
 
 log = logging.getLogger(__name__)
@@ -42,6 +45,10 @@ class Plan:
     goal_xy: Point
     path_xy: tuple[Point, ...]  # points before the goal (door passages)
     questions: tuple[QuestionSpec, ...]
+    # The fallback's place in its room search: which of ``room_goals`` it drives, and for how
+    # many decisions (planners are shared by a map's sessions, so this state rides the plan).
+    sweep_index: int = -1
+    sweep_steps: int = 0
 
 
 class Planner(Protocol):
@@ -57,29 +64,41 @@ def room_question(room: str, value: float | None = None) -> QuestionSpec:
 
 
 class FallbackPlanner:
-    """Greedy: go to the most likely room; ask about the most uncertain rooms."""
+    """Greedy: search the most likely room; ask about the most uncertain rooms."""
 
     name = "fallback"
 
     def __init__(self, world: Map) -> None:
         self.world = world
+        self._goals: dict[str, tuple[Point, ...]] = {}
+
+    def goals(self, room: str) -> tuple[Point, ...]:
+        g = self._goals.get(room)
+        if g is None:  # a benign race: two sessions may compute the same tuple
+            g = self._goals[room] = room_goals(self.world, room)
+        return g
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
                n_questions: int = 3, previous: Plan | None = None) -> Plan:
         mass = exact_mass(belief, self.world)
         room = max(mass, key=lambda r: mass[r])
-        goal = self.world.room(room).centroid_xy
+        goals = self.goals(room)
+        index, steps = 0, 0
+        if previous is not None and previous.search_room == room and previous.sweep_index >= 0:
+            index, steps = previous.sweep_index, previous.sweep_steps
         path: tuple[Point, ...] = ()
         if cop_pose is not None:
+            here = (cop_pose[0], cop_pose[1])
+            index, steps = next_goal(goals, index, steps, here)
             try:
-                pts = waypoints(self.world, (cop_pose[0], cop_pose[1]), goal)
+                pts = waypoints(self.world, here, goals[index])
                 path = tuple(pts[1:-1])  # drop the start (the cop) and the goal
             except ValueError:  # cop outside every room (in a doorway): drive straight
                 path = ()
         ranked = sorted(mass, key=lambda r: -mass[r] * (1.0 - mass[r]))
         questions = tuple(room_question(r, mass[r] * (1.0 - mass[r]))
                           for r in ranked[:n_questions])
-        return Plan(room, goal, path, questions)
+        return Plan(room, goals[index], path, questions, index, steps)
 
 
 class HierarchicalPlanner:
@@ -96,13 +115,13 @@ class HierarchicalPlanner:
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
                n_questions: int = 3, previous: Plan | None = None) -> Plan:
         if cop_pose is None:
-            return self.fallback.decide(belief, cop_pose, n_questions)
+            return self.fallback.decide(belief, cop_pose, n_questions, previous)
         try:
             d = self.policy.decide(belief, cop_pose, n_questions=n_questions,
                                    keep_search=previous.search_room if previous else None)
         except ValueError as err:
             log.debug("hierarchical policy cannot decide (%s): greedy step", err)
-            return self.fallback.decide(belief, cop_pose, n_questions)
+            return self.fallback.decide(belief, cop_pose, n_questions, previous)
         qs = tuple(
             QuestionSpec(q.statement.relation, q.statement.reference, q.statement.kind,
                          str(q.text), float(q.value))

@@ -15,18 +15,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cnr.experiment.agents import (
-    FixedSweep,
-    GreedyRoom,
-    make_agent,
-    sweep_points,
-)
+from cnr.experiment.agents import FixedSweep, GreedyRoom, make_agent
 from cnr.experiment.episode import Episode, EpisodeParams, EpisodeSeeds, answer_statement
 from cnr.experiment.names import CONDITIONS
 from cnr.experiment.runner import bootstrap_ci, plan_runs, run_experiment
 from maps.model import Map
 from policies.belief.codebook import StatementSource, make_statement
 from policies.planning.room_paths import trim_passed
+from policies.planning.room_sweep import sweep_points
 from robot_agent.sim_human import Answer
 from robot_agent.sim_world import viewcone_sees
 

@@ -8,7 +8,6 @@ Agents keep state between steps (a sweep's progress), so each episode builds its
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -19,7 +18,7 @@ from policies.belief.codebook import Statement
 from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture
 from policies.planning.room_paths import room_path, trim_passed, waypoints
-from robot_agent.sim_world import clearance_m
+from policies.planning.room_sweep import REACHED_M, next_goal, room_goals, sweep_points
 
 Point = tuple[float, float]
 
@@ -37,17 +36,6 @@ DESCRIPTIONS = {
              "decision time allows",
     POMCP_100X: "POMCP (pomdp-py) with 100 times the pomcp agent's simulations",
 }
-#: Sweep lanes this far apart [m]: about the viewcone's diameter at its 1.5 m range
-#: (2 * 1.5 * sin 30 deg = 1.5 m), so neighbouring lanes' cones just meet.
-LANE_SPACING_M = 1.5
-#: Sweep points stay this far inside a room's walls [m] (Turtlebot radius plus a margin).
-SWEEP_INSET_M = 0.45
-#: A sweep point counts as reached within this distance [m] (CopSim stops at 0.1 m).
-REACHED_M = 0.3
-#: Give up on a sweep point not reached in this many decisions (blocked or unreachable).
-PATIENCE_STEPS = 120
-
-
 @dataclass(frozen=True, slots=True)
 class AgentDecision:
     """Where to drive (``path_xy``, the last point is the goal) and the questions, best first."""
@@ -63,40 +51,6 @@ class Agent(Protocol):
     def decide(self, belief: GaussianMixture, cop_pose: Pose2D) -> AgentDecision: ...
 
 
-def sweep_points(world: Map, room: str) -> tuple[Point, ...]:
-    """Boustrophedon lanes along the room's long axis, ``LANE_SPACING_M`` apart, each lane's
-    two ends ``SWEEP_INSET_M`` inside the room's bounding box; ends that fall outside a
-    (convex, non-box) room or near a wall are pulled toward the centroid until they fit."""
-    r = world.room(room)
-    x0, y0, x1, y1 = r.bounds
-    cx, cy = r.centroid_xy
-    along_x = (x1 - x0) >= (y1 - y0)
-    short_lo, short_hi = (y0, y1) if along_x else (x0, x1)
-    long_lo, long_hi = (x0, x1) if along_x else (y0, y1)
-    n_lanes = max(1, round((short_hi - short_lo) / LANE_SPACING_M))
-    width = (short_hi - short_lo) / n_lanes
-    a = min(long_lo + SWEEP_INSET_M, (long_lo + long_hi) / 2)
-    b = max(long_hi - SWEEP_INSET_M, (long_lo + long_hi) / 2)
-    pts: list[Point] = []
-    for i in range(n_lanes):
-        s = short_lo + (i + 0.5) * width
-        ends = [(a, s), (b, s)] if i % 2 == 0 else [(b, s), (a, s)]
-        for u, v in ends:
-            p = (u, v) if along_x else (v, u)
-            pts.append(_pull_inside(world, room, p, (cx, cy)))
-    return tuple(dict.fromkeys(pts))  # a one-lane point room repeats its centre
-
-
-def _pull_inside(world: Map, room: str, p: Point, centre: Point) -> Point:
-    r = world.room(room)
-    for k in range(11):
-        t = k / 10
-        q = (p[0] + t * (centre[0] - p[0]), p[1] + t * (centre[1] - p[1]))
-        if r.contains(*q, tol=0.0) and clearance_m(world, q) >= 0.25:
-            return q
-    return centre
-
-
 class _PointFollower:
     """Drives through a list of goals: advances when one is reached or has taken too long."""
 
@@ -109,13 +63,7 @@ class _PointFollower:
         self.goals, self.index, self.waited = tuple(goals), start, 0
 
     def path(self, world: Map, here: Point) -> tuple[Point, ...]:
-        for _ in range(len(self.goals)):
-            goal = self.goals[self.index]
-            if math.dist(here, goal) >= REACHED_M and self.waited < PATIENCE_STEPS:
-                break
-            self.index = (self.index + 1) % len(self.goals)
-            self.waited = 0
-        self.waited += 1
+        self.index, self.waited = next_goal(self.goals, self.index, self.waited, here)
         route = tuple(waypoints(world, here, self.goals[self.index]))
         return trim_passed(route[1:] or route, here, 2 * REACHED_M)  # route[0] is ``here`` itself
 
@@ -131,8 +79,7 @@ class GreedyRoom:
         self.name = GREEDY_ASK if ask_rooms else "greedy_room"
         self._room: str | None = None
         self._follow = _PointFollower()
-        self._sweeps = {r: (world.room(r).centroid_xy, *sweep_points(world, r))
-                        for r in world.room_names()}
+        self._sweeps = {r: room_goals(world, r) for r in world.room_names()}
 
     def decide(self, belief: GaussianMixture, cop_pose: Pose2D) -> AgentDecision:
         mass = exact_mass(belief, self.world)

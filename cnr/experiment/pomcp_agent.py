@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pomdp_py
 
-from cnr.experiment.agents import AgentDecision, _PointFollower, sweep_points
+from cnr.experiment.agents import AgentDecision, _PointFollower
 from cnr.experiment.pomcp_model import (
     POMCP_AGENT,
     PRIOR_VISITS,
@@ -33,6 +33,7 @@ from maps.model import Map, Pose2D
 from policies.belief.codebook import Statement, StatementSource, make_statement
 from policies.belief.room_probability import exact_mass
 from policies.mixtures.gaussian import GaussianMixture
+from policies.planning.room_sweep import room_goals
 
 __all__ = ["FrozenParticles", "PomcpAgent", "PomcpPlan", "RoomObservationModel", "RoomPolicyModel",
            "RoomRewardModel", "RoomSearchBlackbox", "RoomTransitionModel",
@@ -173,8 +174,7 @@ class PomcpAgent:
         self._cop_room = world.room_at(world.cop_start.x_m, world.cop_start.y_m)
         self._mode: tuple[str, str] | None = None
         self._follow = _PointFollower()
-        self._sweeps = {r: (world.room(r).centroid_xy, *sweep_points(world, r))
-                        for r in world.room_names()}
+        self._sweeps = {r: room_goals(world, r) for r in world.room_names()}
 
     # -- planning -----------------------------------------------------------------------------
     def cop_room(self, cop_pose: Pose2D) -> str:
