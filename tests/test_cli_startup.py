@@ -26,6 +26,7 @@ HELPS = [
     ["bench", "fusion"], ["bench", "hierarchy"], ["bench", "sim-calibration"],
     ["bench", "pull-ceiling"], ["bench", "pull-accuracy"], ["bench", "solve-scaling"],
     ["bench", "store"], ["bench", "service"], ["bench", "chaos"], ["bench", "generalize"],
+    ["bench", "startup"],
 ]
 
 _PROBE = """
@@ -76,3 +77,16 @@ def test_experiment_package_names_still_import(name: str) -> None:
 
     assert getattr(cnr.experiment, name) is not None
     from cnr.experiment import run_episode  # noqa: F401  (from-import through __getattr__)
+
+
+def test_bench_startup_times_every_help_screen_it_names() -> None:
+    from cnr.bench.startup import COMMANDS
+
+    out = subprocess.run([sys.executable, "-m", "cnr", "bench", "startup", "--runs", "1",
+                          "--json"], capture_output=True, text=True, check=True, timeout=120)
+    figures = json.loads(out.stdout)
+    assert figures["runs"] == 1
+    for args in COMMANDS:
+        t = figures[" ".join(("cnr", *args, "--help"))]
+        # A real process start (interpreter + typer) cannot be instant, nor take a minute here.
+        assert 0.02 < t["median_s"] <= t["max_s"] < 60

@@ -8,6 +8,7 @@ place in the plan (planners are shared by a map's sessions).
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -40,7 +41,7 @@ class ServerFallback:
 
 def _longest_standstill(trace) -> int:
     longest = run = 0
-    for a, b in zip(trace, trace[1:], strict=False):
+    for a, b in itertools.pairwise(trace):
         run = run + 1 if math.dist(a.cop_pose[:2], b.cop_pose[:2]) < 0.01 else 0
         longest = max(longest, run)
     return longest

@@ -305,6 +305,19 @@ def bench_store_cmd(as_json: JsonOpt = False) -> None:
     _emit("cnr bench store", figures, as_json)
 
 
+@bench_app.command("startup")
+def bench_startup_cmd(
+    runs: Annotated[int, typer.Option(min=1, help="Processes per help screen.")] = 5,
+    as_json: JsonOpt = False,
+) -> None:
+    """Seconds until `cnr --help` and the main subcommands' help are printed."""
+    from cnr.bench.startup import bench_startup
+
+    figures = _with_progress("timing help screens", as_json,
+                             lambda progress: bench_startup(runs, progress=progress))
+    _emit("cnr bench startup", figures, as_json)
+
+
 @bench_app.command("service")
 def bench_service_cmd(
     sessions: Annotated[list[int] | None, typer.Option(help="Session counts to run.")] = None,
