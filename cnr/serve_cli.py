@@ -38,6 +38,13 @@ def _settings(host: str, port: int, data_dir: Path | None, listen: str | None,
         raise typer.BadParameter(str(err)) from None
 
 
+def _log_to_stderr() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    # Each 3-D scene's websockets server logs "server listening on" its raw port, which
+    # browsers cannot use (they reach the scene through the app): not worth an INFO line.
+    logging.getLogger("websockets.server").setLevel(logging.WARNING)
+
+
 def serve(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = None,
           zenoh_listen: ListenOpt = None, zenoh_connect: ConnectOpt = None,
           rate: RateOpt = None) -> None:
@@ -47,7 +54,7 @@ def serve(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt =
     from server.app import create_app
     from server.http_guard import uvicorn_config
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    _log_to_stderr()
     settings = _settings(host, port, data_dir, zenoh_listen, zenoh_connect, rate)
     if not settings.tokens():
         typer.echo("warning: no CNR_OPERATOR_TOKENS / CNR_EXPERIMENTER_TOKENS set: the API "
@@ -69,7 +76,7 @@ def demo(host: HostOpt = "127.0.0.1", port: PortOpt = 8000, data_dir: DataOpt = 
     from maps.fields import MapError
     from server.demo import run_demo
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    _log_to_stderr()
     # One session: the loop can run at 5 Hz (the heatmap and cop refresh live in the
     # browser); `cnr serve` keeps the testbed's 2 Hz, which holds for ten sessions.
     try:

@@ -12,10 +12,13 @@ operator's server never holds it at all (the experimenter gets a second server).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
+import logging
 import math
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,6 +29,22 @@ from numpy.typing import ArrayLike, NDArray
 from maps.model import Camera, Map
 from server import scene_key
 from server.heatmap import BeliefThrottle, Bounds, as_picture
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _viser_prints_to_debug_log() -> Iterator[None]:
+    """viser prints a banner with its raw port and "Server stopped" on stdout even with
+    ``verbose=False``; that port refuses browsers (``scene_key``), so the banner only misleads
+    operators and breaks ``--json`` output. Kept in the debug log instead."""
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            yield
+    finally:
+        if out.getvalue().strip():
+            log.debug("viser: %s", " ".join(out.getvalue().split()))
 
 WALL_HEIGHT_M = 1.0  # low walls: the operator looks into rooms from above at an angle
 WALL_THICKNESS_M = 0.08
@@ -156,8 +175,9 @@ class SceneServer:
             if self._server is not None:
                 raise RuntimeError("SceneServer already started")
             scene_key.install()  # the raw port refuses requests without the proxy's key
-            self._server = viser.ViserServer(host=self.host, port=self._requested_port,
-                                             verbose=False)
+            with _viser_prints_to_debug_log():
+                self._server = viser.ViserServer(host=self.host, port=self._requested_port,
+                                                 verbose=False)
             self._build_static(self._server.scene)
             x0, y0, x1, y1 = self.world.bounds
             span = max(x1 - x0, y1 - y0)
@@ -169,7 +189,8 @@ class SceneServer:
         self._throttle.close()
         with self._lock:
             if self._server is not None:
-                self._server.stop()
+                with _viser_prints_to_debug_log():
+                    self._server.stop()
                 self._server = None
 
     def __enter__(self) -> SceneServer:

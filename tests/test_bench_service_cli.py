@@ -1,5 +1,6 @@
-"""`cnr bench service --json` prints one JSON object on stdout (viser's banner, which it
-prints even when told not to, went there and broke the JSON)."""
+"""`cnr bench service --json` prints one JSON object on stdout (viser's banner and "Server
+stopped", which it prints even when told not to, went there and broke the JSON; the scene
+server now keeps them in its debug log)."""
 
 from __future__ import annotations
 

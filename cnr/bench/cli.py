@@ -325,13 +325,9 @@ def bench_service_cmd(
     as_json: JsonOpt = False,
 ) -> None:
     """Odometry in -> waypoint out through Zenoh and answer -> belief on the WebSocket."""
-    import contextlib
-
     from cnr.bench.service import run
 
-    # viser prints its banner on stdout even when told not to: keep stdout to the figures.
-    with contextlib.redirect_stdout(sys.stderr):
-        figures = {f"sessions_{n}": run(n, seconds) for n in (sessions or [1, 10])}
+    figures = {f"sessions_{n}": run(n, seconds) for n in (sessions or [1, 10])}
     _emit("cnr bench service", figures, as_json)
 
 
