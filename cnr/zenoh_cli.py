@@ -47,9 +47,10 @@ def zenoh_acl(
         SERVER_USER,
         Identity,
         new_credentials,
+        password_variable,
         router_config,
         write_config,
-        write_private,
+        write_env_file,
         write_usrpwd_file,
     )
 
@@ -63,9 +64,8 @@ def zenoh_acl(
         credentials.mkdir(parents=True, exist_ok=True, mode=0o700)
         creds = new_credentials([SERVER_USER, *(i.name for i in idents)])
         typer.echo(str(write_usrpwd_file(credentials / "credentials.txt", creds)))
-        env = "".join(f"CNR_ZENOH_PASSWORD_{n.upper().replace('-', '_').replace('.', '_')}"
-                      f"={p}\n" for n, p in creds.items())
-        typer.echo(str(write_private(credentials / "passwords.env", env)))
+        env = {password_variable(n): p for n, p in creds.items()}
+        typer.echo(str(write_env_file(credentials / "passwords.env", env)))
 
 
 def register(app: typer.Typer) -> None:

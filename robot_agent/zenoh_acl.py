@@ -221,3 +221,14 @@ def write_private(path: Path, text: str) -> Path:
 def write_usrpwd_file(path: Path, credentials: Mapping[str, str]) -> Path:
     """The accepting side's ``transport/auth/usrpwd/dictionary_file``."""
     return write_private(path, "".join(f"{u}:{p}\n" for u, p in credentials.items()))
+
+
+def write_env_file(path: Path, variables: Mapping[str, str]) -> Path:
+    """``KEY=value`` lines (``docker compose --env-file``, ``env $(cat FILE)``), owner-only."""
+    return write_private(path, "".join(f"{k}={v}\n" for k, v in variables.items()))
+
+
+def password_variable(user: str) -> str:
+    """The variable holding ``user``'s password in a compose env file:
+    ``CNR_ZENOH_PASSWORD_<USER>``, upper case, ``-`` and ``.`` as ``_``."""
+    return "CNR_ZENOH_PASSWORD_" + user.upper().replace("-", "_").replace(".", "_")

@@ -23,7 +23,7 @@ from robot_agent.zenoh_acl import (
     new_credentials,
     router_config,
     write_config,
-    write_private,
+    write_env_file,
     write_usrpwd_file,
 )
 
@@ -70,5 +70,5 @@ def make_demo_zenoh(site: str, cop: str, world: Map | None = None) -> DemoZenoh:
                        "cnr demo: this run's Zenoh access control")
     spare = identities[-1].name
     demo = DemoZenoh(folder, creds, usrpwd, acl, spare)
-    write_private(demo.spare_env_file, "".join(f"{k}={v}\n" for k, v in demo.env(spare).items()))
+    write_env_file(demo.spare_env_file, demo.env(spare))
     return demo
