@@ -31,7 +31,6 @@ from maps import BUNDLED, bundled_map_path, resolve_map_path
 from maps.fields import MapError, MapProblem
 from maps.loader import load_map
 from maps.model import Map
-from policies.planning.solve_map import UPPER_TASK
 from robot_agent.parent_watch import ParentPipe
 from server.auth import operator_id
 from server.demo_zenoh import DemoZenoh, make_demo_zenoh
@@ -39,10 +38,8 @@ from server.event_payloads import Condition
 from server.map_library import SUFFIXES
 from server.panel_links import panel_link
 from server.planner import load_hierarchical
-from server.policy_file import default_policy_path
 from server.sessions import FINAL
 from server.settings import Settings, split_csv
-from server.solve_progress import SolveProgress, SolvingFallback, follow
 
 CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
 
@@ -105,43 +102,24 @@ def agents(settings: Settings, parent: ParentPipe, zenoh: DemoZenoh | None,
         stop_processes(procs)
 
 
-def _solve_in_background(app: Any, settings: Settings, stopping: threading.Event,
-                         parent: ParentPipe, demo_map: DemoMap
-                         ) -> subprocess.Popen[bytes] | None:
-    """Start ``cnr solve`` for the demo's map when no current policy is cached; a thread
-    loads its result. The process is returned so that the demo can stop it when it stops."""
-    manager = app.state.manager
-    world = manager.worlds[demo_map.name]
-    path = default_policy_path(world, settings.policy_dir or settings.data_dir)
-    if load_hierarchical(world, settings.policy_dir or settings.data_dir) is not None:
-        return None
-    print(f"solving the {world.name} policies into {path} (fallback planner until done)")
-    # Its progress lines go to the API, the panel and (summarised) this console.
-    progress = SolveProgress(world.name, [*world.room_names(), UPPER_TASK])
-    manager.set_planner(world, SolvingFallback(world, progress))
-    proc = start_process([*CNR, "solve", demo_map.ref, "--out", str(path), "--progress-json"],
-                         parent,
-                         stderr=subprocess.PIPE)
-    lines = (b.decode(errors="replace") for b in proc.stderr or ())
-    threading.Thread(target=follow, args=(lines, progress, lambda m: print(m, flush=True)),
-                     name="cnr-demo-solve-progress", daemon=True).start()
-
-    def load() -> None:
-        code = proc.wait()
-        if stopping.is_set():
-            return  # stopped with the demo: nothing failed
-        planner = load_hierarchical(world, settings.policy_dir or settings.data_dir)
-        if code != 0 or planner is None:
-            progress.finish(False, f"cnr solve exited with code {code}" if code else
-                            "the solved policy file could not be loaded")
-            print("solving failed: the demo keeps the fallback planner")
-            return
-        progress.finish(True)
-        manager.set_planner(world, planner)
-        print("hierarchical policy loaded")
-
-    threading.Thread(target=load, name="cnr-demo-solve", daemon=True).start()
-    return proc
+def _solve_in_background(app: Any, settings: Settings, parent: ParentPipe,
+                         demo_map: DemoMap) -> None:
+    """Start the server's background solve of the demo's map when no current policy is
+    cached (``server.solve_jobs``: sessions run the fallback planner, which carries the
+    solve's progress, until the policy is loaded). The solver watches the demo's parent
+    pipe, so it ends with the demo even when the demo is killed; the server stops it with
+    the demo otherwise."""
+    world = app.state.manager.worlds[demo_map.name]
+    policy_dir = settings.policy_dir or settings.data_dir
+    if load_hierarchical(world, policy_dir) is not None:
+        return
+    job = app.state.solve_jobs.start(
+        world, demo_map.ref,
+        spawn=lambda cmd: start_process(cmd, parent, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.PIPE),
+        echo=lambda line: print(line, flush=True))
+    print(f"solving the {world.name} policies into {job.policy_path} (fallback planner until "
+          "done)")
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -254,8 +232,8 @@ def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
     # process alone and leave the cop, robber, cameras and solver running without it.
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main else None
-    stopping = threading.Event()
-    solver = _solve_in_background(app, cfg, stopping, parent, building) if solve else None
+    if solve:
+        _solve_in_background(app, cfg, parent, building)
     base = f"http://{cfg.host}:{cfg.port}"
     try:
         with agents(cfg, parent, zenoh, building.ref):
@@ -280,7 +258,5 @@ def _run_demo(settings: Settings, solve: bool, parent: ParentPipe,
                 server.should_exit = True
                 served.wait(timeout=10)
     finally:
-        stopping.set()
-        stop_processes([solver] if solver is not None else [])
         if main:
             signal.signal(signal.SIGTERM, previous)

@@ -25,10 +25,18 @@ from typing import Any
 from maps.model import Map
 from policies.planning.solve_map import UPPER_TASK
 from server.policy_file import default_policy_path
-from server.solve_progress import SolveProgress
+from server.solve_progress import SolveProgress, follow
 
 log = logging.getLogger(__name__)
 CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
+#: Starts the solver's command, its stderr piped (the progress lines are read from it).
+Spawn = Callable[[list[str]], "subprocess.Popen[bytes]"]
+
+
+def _own_session(cmd: list[str]) -> subprocess.Popen[bytes]:
+    """In a process group of its own: ``stop_all`` stops the solver's workers with it."""
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
 
 
 @dataclass
@@ -63,7 +71,12 @@ class SolveJobs:
         with self._lock:
             return self._jobs.get(name)
 
-    def start(self, world: Map, map_file: Path) -> SolveJob:
+    def start(self, world: Map, map_ref: str | Path, spawn: Spawn | None = None,
+              echo: Callable[[str], None] | None = None) -> SolveJob:
+        """Solve ``world`` (``map_ref``: its file, or a bundled map's name) unless a solve of
+        it is running. ``spawn(cmd)`` starts the process (default: in a session of its own,
+        stderr piped); ``echo`` gets the progress summaries and the outcome (default: this
+        module's log)."""
         with self._lock:
             job = self._jobs.get(world.name)
             if job is not None and job.state == "solving":
@@ -73,37 +86,42 @@ class SolveJobs:
             job = self._jobs[world.name] = SolveJob(world, path, progress)
             if self.on_start is not None:
                 self.on_start(world, progress)
-            job.proc = subprocess.Popen(
-                [*CNR, "solve", str(map_file), "--out", str(path), "--progress-json",
-                 *self.solve_args],
-                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-        threading.Thread(target=self._follow, args=(job,), name=f"cnr-solve-{world.name}",
-                         daemon=True).start()
+            cmd = [*CNR, "solve", str(map_ref), "--out", str(path), "--progress-json",
+                   *self.solve_args]
+            job.proc = (spawn or _own_session)(cmd)
+        threading.Thread(target=self._follow, args=(job, echo or log.info),
+                         name=f"cnr-solve-{world.name}", daemon=True).start()
         log.info("map %s: solving its policies into %s", world.name, path)
         return job
 
-    def _follow(self, job: SolveJob) -> None:
+    def _follow(self, job: SolveJob, echo: Callable[[str], None]) -> None:
         assert job.proc is not None and job.proc.stderr is not None
         tail: list[str] = []
-        for raw in job.proc.stderr:
-            line = raw.decode("utf-8", errors="replace").strip()
-            if not job.progress.feed_line(line) and line:
-                tail = [*tail[-9:], line]  # not progress: keep the last lines for the error
+
+        def keep(line: str) -> None:  # not progress: the last lines say why it failed
+            tail[:] = [*tail[-9:], line.strip()]
+
+        lines = (raw.decode("utf-8", errors="replace") for raw in job.proc.stderr)
+        follow(lines, job.progress, echo, other=keep)
         code = job.proc.wait()
         if job.stopped:
             return
+        name = job.world.name
         if code != 0:
             error = f"cnr solve exited with {code}: " + " | ".join(tail)
             job.progress.finish(False, error)
-            log.warning("map %s: solve failed: %s", job.world.name, error)
+            echo(f"map {name}: solve failed, the fallback planner keeps driving: {error}")
             return
         try:
             self.on_solved(job.world)
         except Exception as err:  # a policy that does not load: say so, keep the fallback
             job.progress.finish(False, f"solved, but not loaded: {err}")
-            log.exception("map %s: solved policy not loaded", job.world.name)
+            log.exception("map %s: solved policy not loaded", name)
+            echo(f"map {name}: solve failed, the fallback planner keeps driving: solved, but "
+                 f"not loaded: {err}")
             return
         job.progress.finish(True)
+        echo(f"map {name}: hierarchical policy loaded")
 
     def stop_all(self) -> None:
         with self._lock:

@@ -72,14 +72,18 @@ class SolveProgress:
 
 
 def follow(lines: Iterable[str], progress: SolveProgress, echo: Callable[[str], None],
-           every_s: float = 30.0) -> None:
+           every_s: float = 30.0, other: Callable[[str], None] | None = None) -> None:
     """Feed ``lines`` (the solver's stderr) to ``progress``; echo a summary at each tenth of
-    the whole and at least every ``every_s`` s, and every other line as it is (errors)."""
+    the whole and at least every ``every_s`` s. Every other line (errors) goes to ``other``
+    as it is, or by default is echoed as ``solve: <line>``."""
     tenth, last = -1, time.monotonic()
     for line in lines:
         if not progress.feed_line(line):
             if line.strip():
-                echo(f"solve: {line.rstrip()}")
+                if other is not None:
+                    other(line.rstrip())
+                else:
+                    echo(f"solve: {line.rstrip()}")
             continue
         now = time.monotonic()
         t = int(10 * progress.snapshot()["fraction"])

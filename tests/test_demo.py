@@ -108,7 +108,7 @@ def test_sigterm_stops_every_process_the_demo_started(tmp_path: Path) -> None:
         assert proc.wait(timeout=30) == 0, (tmp_path / "demo.log").read_text()
         wait_for(lambda: not any(_alive(c) for c in children), timeout_s=15.0,
                  what="every process the demo started to end", poll_s=0.1)
-        assert "solving failed" not in (tmp_path / "demo.log").read_text()
+        assert "solve failed" not in (tmp_path / "demo.log").read_text()  # stopped, not failed
     finally:
         # Whatever failed above, leave no process of the demo behind.
         for pid in {proc.pid, *children, *_descendants(proc.pid)}:

@@ -88,3 +88,18 @@ def test_an_uploaded_map_is_solved_in_the_background(tmp_path: Path) -> None:
         s = wait_for(solved, timeout_s=240.0, what="the background solve", poll_s=0.5)
         assert s["planner"] == "hierarchical" and s["policy_file"]
         assert s["solve"]["fraction"] == 1.0 and s["solve"]["tasks"], s
+
+
+def test_a_failed_solve_says_why_and_keeps_the_fallback(tmp_path: Path, map_a) -> None:
+    from server.solve_jobs import SolveJobs
+
+    said: list[str] = []
+    solved: list[str] = []
+    jobs = SolveJobs(tmp_path, lambda w: solved.append(w.name), ("--beliefs", "0"))
+    job = jobs.start(map_a, "mapA", echo=said.append)
+    wait_for(lambda: job.state == "failed", timeout_s=60.0, what="the solve to fail")
+    # cnr solve's own error, as the API, the panel and the demo's console show it.
+    assert "n_beliefs must be an integer >= 1, got 0" in job.progress.snapshot()["message"]
+    assert any(s.startswith("map mapA: solve failed, the fallback planner keeps driving: cnr "
+                            "solve exited with 2") for s in said), said
+    assert not solved and not (tmp_path / "policies").exists()
