@@ -23,6 +23,9 @@ from server.event_payloads import EventKind
 
 #: At most this many questions are open; asking another withdraws the oldest.
 MAX_OPEN_QUESTIONS = 3
+#: The newest this many questions stay answerable (late answers to withdrawn ones count);
+#: older ones are forgotten, so a long session's log state (and checkpoints) stay bounded.
+MAX_KEPT_QUESTIONS = 256
 
 
 @dataclass
@@ -63,12 +66,15 @@ class InputLog:
             self.asked_s[qid] = stamp_s
             self.open_questions.append(qid)
             del self.open_questions[:-MAX_OPEN_QUESTIONS]
+            self._forget_old_questions()
         elif k is EventKind.ANSWER:
             qid = payload["question_id"]
             self.answered.add(qid)
             if qid in self.open_questions:
                 self.open_questions.remove(qid)
-            q = self.questions[qid]
+            q = self.questions.get(qid)
+            if q is None:  # logged before questions were forgotten: nothing left to fuse
+                return None
             if payload["answer"] != "skip":
                 self._statements.append(make_statement(
                     self.world, payload["answer"] == "yes", q["relation"], q["reference"],
@@ -83,6 +89,15 @@ class InputLog:
         elif k is EventKind.BELIEF_SUMMARY:
             return self.take_step()
         return None
+
+    def _forget_old_questions(self) -> None:
+        """Drop the oldest questions beyond ``MAX_KEPT_QUESTIONS`` (never an open one); the
+        live session and the replay both do it here, so they agree on what is answerable."""
+        extra = len(self.questions) - MAX_KEPT_QUESTIONS
+        for qid in [q for q in self.questions if q not in self.open_questions][:max(0, extra)]:
+            del self.questions[qid]
+            self.asked_s.pop(qid, None)
+            self.answered.discard(qid)
 
     def peek_step(self) -> StepInput:
         """The input the next step would take, without taking it: the live engine fuses this

@@ -27,7 +27,7 @@ from server.event_payloads import Condition, EventKind
 from server.hub import Hub
 from server.planner import Plan, Planner
 from server.recorded_robots import recorded_robots
-from server.session_replay import MAX_OPEN_QUESTIONS
+from server.session_replay import MAX_KEPT_QUESTIONS, MAX_OPEN_QUESTIONS
 from server.session_supervision import FINAL, LOST, InputRefused, Supervised
 from server.settings import RATE_HZ_MAX, RATE_HZ_MIN
 from server.store import EventStore, NewEvent
@@ -333,7 +333,8 @@ class LiveSession(Supervised):
                 return prior.seq
             self._check_open()
             if question_id not in self.log.questions:
-                raise InputRefused(f"question_id: no question {question_id!r} in this session",
+                raise InputRefused(f"question_id: no question {question_id!r} in this session "
+                                   f"(or it is older than the newest {MAX_KEPT_QUESTIONS})",
                                    404)
             if question_id in self.log.answered:
                 raise InputRefused(f"question {question_id!r} is already answered")

@@ -16,7 +16,7 @@ from policies.belief.codebook import ReferenceKind, StatementSource, make_statem
 from policies.belief.filter_step import StepInput
 from policies.belief.room_probability import exact_mass
 from server.event_payloads import EventKind
-from server.session_replay import MAX_OPEN_QUESTIONS, InputLog, replay_belief
+from server.session_replay import MAX_KEPT_QUESTIONS, MAX_OPEN_QUESTIONS, InputLog, replay_belief
 
 
 class Feeder:
@@ -218,3 +218,21 @@ def test_a_pushed_statement_settles_the_open_question_it_answers(feed: Feeder) -
     assert feed.log.open_questions == ["q2"]
     step = feed.step()
     assert len(step.statements) == 2 and "q1" not in feed.log.answered
+
+
+def test_only_the_newest_questions_are_kept_and_never_an_open_one(feed: Feeder) -> None:
+    rooms = ["kitchen", "study", "library", "hallway"]
+    feed.ask("first", "inside", "kitchen")
+    feed(EventKind.ANSWER, question_id="first", answer="yes")
+    n = MAX_KEPT_QUESTIONS + 40
+    for i in range(n):
+        feed.ask(f"q{i}", "inside", rooms[i % 4])
+    # Bounded, as the checkpoints that save this state are; the open ones are the newest.
+    assert len(feed.log.questions) == len(feed.log.asked_s) == MAX_KEPT_QUESTIONS
+    assert list(feed.log.questions)[-MAX_OPEN_QUESTIONS:] == feed.log.open_questions
+    assert "first" not in feed.log.answered and "q0" not in feed.log.questions
+    assert f"q{n - MAX_KEPT_QUESTIONS}" in feed.log.questions
+    # An answer to a forgotten question (only in logs written before they were forgotten)
+    # fuses nothing and breaks nothing.
+    feed(EventKind.ANSWER, question_id="q0", answer="yes")
+    assert [s.reference for s in feed.step().statements] == ["kitchen"]  # "first"'s answer
