@@ -28,6 +28,11 @@ from server.policy_file import default_policy_path, load_policy_set
 
 log = logging.getLogger(__name__)
 Point = tuple[float, float]
+#: The fallback leaves the room it searches only for one this much more likely (probability).
+#: Without it, rooms at 0.29/0.28/0.28 turned the cop every second or two (a 4-room generated
+#: map: 319 room changes in 1533 steps over 40 runs; 0.03: 76 in 1884). Over those runs and
+#: 40 on map A, 0.03 took the fewest steps in all (3762; 0: 4022, 0.05: 4265, 0.1: 4281).
+SWITCH_MARGIN = 0.03
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +87,9 @@ class FallbackPlanner:
                n_questions: int = 3, previous: Plan | None = None) -> Plan:
         mass = exact_mass(belief, self.world)
         room = max(mass, key=lambda r: mass[r])
+        kept = previous.search_room if previous is not None else None
+        if kept is not None and kept in mass and mass[room] - mass[kept] < SWITCH_MARGIN:
+            room = kept  # near-equal rooms: keep searching instead of turning every step
         goals = self.goals(room)
         index, steps = 0, 0
         if previous is not None and previous.search_room == room and previous.sweep_index >= 0:

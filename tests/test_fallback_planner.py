@@ -16,10 +16,11 @@ import pytest
 
 from cnr.experiment.agents import AgentDecision
 from cnr.experiment.episode import EpisodeParams, run_episode
+from maps.generate import generate_map
 from maps.model import Map, Pose2D
-from policies.mixtures.gaussian import GaussianMixture, gaussian
+from policies.mixtures.gaussian import GaussianMixture, from_weights, gaussian
 from policies.planning.room_sweep import REACHED_M, room_goals
-from server.planner import FallbackPlanner, Plan
+from server.planner import SWITCH_MARGIN, FallbackPlanner, Plan
 
 
 class ServerFallback:
@@ -89,3 +90,46 @@ def test_another_room_restarts_the_search_at_its_centroid(map_a, index):
     plan = FallbackPlanner(map_a).decide(belief, (*there[-1], 0.0), previous=previous)
     assert plan.search_room == rooms[1]
     assert plan.goal_xy == there[0] and plan.sweep_index == 0 and plan.sweep_steps == 1
+
+
+def _two_rooms(world: Map, a: str, wa: float, b: str, wb: float) -> GaussianMixture:
+    return from_weights([wa, wb], [world.room(a).centroid_xy, world.room(b).centroid_xy],
+                        [np.eye(2) * 0.02] * 2)
+
+
+def test_near_equal_rooms_do_not_turn_the_search_every_step(map_a):
+    # Issue #16 (seen on a generated map): rooms at 29/28/28 % made the fallback head for
+    # another room every second or two. A room is left for one SWITCH_MARGIN more likely.
+    a, b = map_a.room_names()[:2]
+    planner = FallbackPlanner(map_a)
+    searching_a = Plan(a, map_a.room(a).centroid_xy, (), ())
+    slightly_b = _two_rooms(map_a, a, 0.5 - SWITCH_MARGIN / 4, b, 0.5 + SWITCH_MARGIN / 4)
+    assert planner.decide(slightly_b, None, previous=searching_a).search_room == a
+    assert planner.decide(slightly_b, None).search_room == b  # no room searched yet
+    clearly_b = _two_rooms(map_a, a, 0.5 - SWITCH_MARGIN, b, 0.5 + SWITCH_MARGIN)
+    assert planner.decide(clearly_b, None, previous=searching_a).search_room == b
+
+
+def test_the_fallback_changes_rooms_rarely_in_a_whole_run():
+    # The generated 4-room map the thrashing was seen on (near-equal rooms round a hub).
+    world = generate_map(4, seed=1, cycles=0)
+    rooms = world.room_names()
+    worst = 0.0
+    for seed in range(20):
+        agent = ServerFallback(world)
+        searched: list[str] = []
+        decide = agent.decide
+
+        def recording(belief, pose, decide=decide, searched=searched):
+            d = decide(belief, pose)
+            searched.append(d.search_room)
+            return d
+
+        agent.decide = recording  # type: ignore[method-assign]
+        run_episode(world, agent, "no_human", rooms[seed % 4], seed,
+                    EpisodeParams(max_steps=300))
+        changes = sum(1 for x, y in itertools.pairwise(searched) if x != y)
+        worst = max(worst, changes / len(searched))
+    # Measured on these runs: 0.34 room changes per step at worst without the margin (50 in
+    # 147 steps), 0.07 with it; a change takes the cop through a door, several steps.
+    assert worst <= 0.1, worst
