@@ -20,7 +20,7 @@ import zenoh
 
 from maps.model import Camera, Map, Pose2D
 from robot_agent import wire
-from robot_agent.render import render_camera_frame, render_cop_frame
+from robot_agent.render import FRAME_SIZE, render_camera_frame, render_cop_frame
 from robot_agent.sim_world import (
     CopSim,
     Point,
@@ -170,7 +170,7 @@ class CopNode(_TruthListener):
                  rng: np.random.Generator, start: Pose2D | None = None, rate_hz: float = 10.0,
                  frame_hz: float = 2.0, detect_range_m: float = 1.5,
                  detect_half_fov_rad: float = math.radians(30), detect_sigma_m: float = 0.05,
-                 frame_size: tuple[int, int] = (320, 240), clock: Clock = time.monotonic,
+                 frame_size: tuple[int, int] = FRAME_SIZE, clock: Clock = time.monotonic,
                  wall_clock: Clock = time.time) -> None:
         super().__init__(session, site, wire.validate_id(robot_id, "robot_id"), rate_hz,
                          clock, wall_clock)
@@ -265,7 +265,7 @@ class CameraNode(_TruthListener):
 
     def __init__(self, session: zenoh.Session, site: str, world: Map,
                  camera_names: Sequence[str] | None = None, rate_hz: float = 2.0,
-                 size: tuple[int, int] = (320, 240), clock: Clock = time.monotonic,
+                 size: tuple[int, int] = FRAME_SIZE, clock: Clock = time.monotonic,
                  wall_clock: Clock = time.time) -> None:
         names = list(camera_names) if camera_names else [c.name for c in world.cameras]
         known = {c.name: c for c in world.cameras} | {

@@ -9,17 +9,22 @@ from __future__ import annotations
 
 import io
 import math
+from functools import lru_cache
 
 import numpy as np
-from PIL import Image, ImageColor, ImageDraw
+from PIL import Image, ImageColor, ImageDraw, ImageFont
 
 from maps.model import Camera, Map, MapObject, Pose2D
 from robot_agent.sim_world import Point, camera_sees, line_of_sight, wall_array, wrap_angle
 
 Size = tuple[int, int]
+#: Frames are shown in tiles about 270 px wide and enlarged to about 800: 480 x 360 stays sharp
+#: enough for both, at 10 to 16 kB a JPEG.
+FRAME_SIZE: Size = (480, 360)
 ROBBER_RADIUS_M = 0.15
 ROBBER_RGB = (220, 20, 20)
 JPEG_QUALITY = 80
+HALO_RGB = (250, 250, 245)  # around object names: legible on any object's colour
 #: The cop's camera: horizontal field of view, height above the floor, and how far it sees.
 COP_FOV_RAD = math.radians(60)
 COP_CAMERA_HEIGHT_M = 0.3
@@ -40,6 +45,30 @@ def _jpeg(img: Image.Image) -> bytes:
     buf = io.BytesIO()
     img.save(buf, format="JPEG", quality=JPEG_QUALITY)
     return buf.getvalue()
+
+
+@lru_cache(maxsize=16)
+def _font(px: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    # Pillow's bundled scalable font: text sized to the frame (the bitmap default is 10 px
+    # whatever the frame, unreadable once the browser scales the frame down to a tile).
+    return ImageFont.load_default(size=px)
+
+
+def _text_px(h: int, fraction: float) -> int:
+    """A font size as a fraction of the frame's height, never below 8 px."""
+    return max(8, round(h * fraction))
+
+
+def _name(draw: ImageDraw.ImageDraw, text: str, x: float, bottom: float, px: int,
+          fill: tuple[int, int, int], w: int, h: int, top: int) -> None:
+    """An object's name centred on x above ``bottom``, with a light halo (legible on any
+    colour), moved inside the frame below ``top`` rather than cut at its edges."""
+    font = _font(px)
+    half = font.getlength(text) / 2.0 + 2.0
+    x = min(max(x, half), w - half)
+    bottom = min(max(bottom, top + px + 2.0), h - 2.0)
+    draw.text((x, bottom), text, fill=fill, anchor="mb", font=font,
+              stroke_width=max(1, px // 8), stroke_fill=HALO_RGB)
 
 
 def _check_size(size: Size) -> tuple[int, int]:
@@ -63,13 +92,14 @@ def _outline(o: MapObject) -> list[Point]:
 
 
 def render_camera_frame(world: Map, camera: Camera, robber_xy: Point | None,
-                        size: Size = (320, 240)) -> bytes:
+                        size: Size = FRAME_SIZE) -> bytes:
     """Plan view (north up) of ``camera.room`` and a little around it, as JPEG bytes."""
     w, h = _check_size(size)
+    title_px, name_px = _text_px(h, 0.055), _text_px(h, 0.05)
     x0, y0, x1, y1 = world.room(camera.room).bounds
     pad = 0.4
     x0, y0, x1, y1 = x0 - pad, y0 - pad, x1 + pad, y1 + pad
-    top = 16  # title strip
+    top = max(12, round(h * 0.08))  # title strip
     scale = min(w / (x1 - x0), (h - top) / (y1 - y0))
     ox = (w - scale * (x1 - x0)) / 2.0
     oy = top + ((h - top) - scale * (y1 - y0)) / 2.0
@@ -87,7 +117,7 @@ def render_camera_frame(world: Map, camera: Camera, robber_xy: Point | None,
         a = camera.heading_rad - camera.fov_rad / 2.0 + camera.fov_rad * k / 16
         wedge.append((camera.position_xy[0] + camera.range_m * math.cos(a),
                       camera.position_xy[1] + camera.range_m * math.sin(a)))
-    draw.polygon([px(p) for p in wedge], outline=(120, 160, 220))
+    draw.polygon([px(p) for p in wedge], outline=(120, 160, 220), width=max(1, h // 180))
     for o in world.objects:
         draw.polygon([px(p) for p in _outline(o)], fill=_rgb(o.color), outline=(30, 30, 30))
     for (ax, ay), (bx, by) in wall_array(world):
@@ -95,15 +125,19 @@ def render_camera_frame(world: Map, camera: Camera, robber_xy: Point | None,
     for o in world.objects:
         if o.room == camera.room:
             cx, cy = px(o.centroid_xy)
-            draw.text((cx, cy), o.name, fill=(0, 0, 90), anchor="mm")
+            _name(draw, o.name, cx, cy + name_px / 2, name_px, (0, 0, 90), w, h, top)
     if robber_xy is not None and camera_sees(world, camera, robber_xy):
         rx, ry = px(robber_xy)
         r = max(3.0, ROBBER_RADIUS_M * scale)
         draw.ellipse([rx - r, ry - r, rx + r, ry + r], fill=ROBBER_RGB, outline=(90, 0, 0))
     cx, cy = px(camera.position_xy)
-    draw.ellipse([cx - 3, cy - 3, cx + 3, cy + 3], fill=(40, 90, 200))
+    r = max(3, h // 60)  # the camera itself
+    draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=(40, 90, 200))
     draw.rectangle([0, 0, w, top - 1], fill=(20, 20, 20))
-    draw.text((4, 2), f"{camera.name} ({camera.room})", fill=(255, 255, 255))
+    # The room only when the name does not already say it ("study camera (study)").
+    title = camera.name if camera.room in camera.name else f"{camera.name} ({camera.room})"
+    draw.text((max(4, top // 4), top // 2), title, fill=(255, 255, 255), anchor="lm",
+              font=_font(title_px))
     return _jpeg(img)
 
 
@@ -142,7 +176,7 @@ def _object_edges(world: Map) -> tuple[np.ndarray, list[int]]:
 
 
 def render_cop_frame(world: Map, cop_pose: Pose2D, robber_xy: Point | None,
-                     size: Size = (320, 240), fov_rad: float = COP_FOV_RAD) -> bytes:
+                     size: Size = FRAME_SIZE, fov_rad: float = COP_FOV_RAD) -> bytes:
     """Perspective view from the cop's forward camera (one ray per image column), JPEG.
 
     Pinhole camera at height h_c with focal length f = (W/2) / tan(fov/2): a point at height z
@@ -208,7 +242,7 @@ def _label(draw: ImageDraw.ImageDraw, text: str, xy: Point, pose: Pose2D, world:
     off, depth = b
     col = w / 2.0 - f * math.tan(off)
     row = h / 2.0 - f * (OBJECT_HEIGHT_M + 0.2 - COP_CAMERA_HEIGHT_M) / depth
-    draw.text((col, max(2.0, row)), text, fill=(10, 10, 80), anchor="mb")
+    _name(draw, text, col, row, _text_px(h, 0.05), (10, 10, 80), w, h, 0)
 
 
 def _draw_robber(draw: ImageDraw.ImageDraw, xy: Point, pose: Pose2D, world: Map, f: float,

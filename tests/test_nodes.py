@@ -270,7 +270,7 @@ def test_cop_forward_camera_frames_decode(
         wait_for(lambda: len(frames.snapshot()) >= 2, what="two cop frames")
     f = frames.messages()[0]
     assert isinstance(f, wire.Frame) and f.source_id == "cop1"
-    assert Image.open(io.BytesIO(f.jpeg)).size == (320, 240)
+    assert Image.open(io.BytesIO(f.jpeg)).size == (480, 360) == (f.width_px, f.height_px)
     assert f.pose_x_m == pytest.approx(map_a.cop_start.x_m, abs=0.05)
 
 
