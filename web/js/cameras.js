@@ -1,6 +1,15 @@
 // Camera grid: the cop's camera and every security camera, refreshed about twice a second.
 // Frames need the bearer header, so they are fetched as blobs and shown via object URLs.
+// A tile is a button: click, Enter or Space enlarges it to the grid's width (frames keep
+// coming), again or Esc restores it.
 import { api, esc, getToken, sessionPath } from "./api.js";
+
+/** [name, where]: the room only when the name does not say it already ("study camera"). */
+export function captionParts(cam) {
+  if (cam.id.startsWith("cop:")) return [cam.name, "on the robot"];
+  const room = cam.room || "";
+  return [cam.name, room && !cam.name.includes(room) ? room : ""];
+}
 
 export class CameraGrid {
   constructor(root, sessionId, { frameIntervalMs = 500, listIntervalMs = 2000 } = {}) {
@@ -11,9 +20,21 @@ export class CameraGrid {
     this.tiles = new Map(); // id -> {cam, fig, img, age, url, busy, shownStamp}
     this.timers = [];
     this.frameCount = 0;
+    this.enlargedId = null;
+    root.addEventListener("click", (ev) => {
+      const fig = ev.target.closest("button.cam-view")?.closest("figure.cam");
+      if (fig) this.enlarge(fig.dataset.camId === this.enlargedId ? null : fig.dataset.camId);
+    });
   }
 
   start() {
+    // Registered after the capture dialog's: an open dialog takes Esc first (and marks it
+    // handled), the next Esc restores the tile.
+    document.addEventListener("keydown", (ev) => {
+      if (ev.key !== "Escape" || ev.defaultPrevented || this.enlargedId === null) return;
+      ev.preventDefault();
+      this.enlarge(null);
+    });
     this.refreshList();
     this.timers.push(setInterval(() => this.refreshList(), this.listIntervalMs));
     this.timers.push(setInterval(() => this.refreshFrames(), this.frameIntervalMs));
@@ -32,6 +53,7 @@ export class CameraGrid {
     this.stop();
     for (const t of this.tiles.values()) if (t.url) URL.revokeObjectURL(t.url);
     this.tiles.clear();
+    this.enlargedId = null;
     this.root.innerHTML = `<p class="muted" data-cams="finished">The session is ${esc(status)}: ` +
       "camera frames are live only and none are recorded.</p>";
   }
@@ -54,11 +76,13 @@ export class CameraGrid {
         const fig = document.createElement("figure");
         fig.className = "cam";
         fig.dataset.camId = cam.id;
-        const kind = cam.id.startsWith("cop:") ? "cop camera" : cam.room || "";
+        const [name, where] = captionParts(cam);
         fig.innerHTML =
-          `<div class="noframe">waiting for a frame</div>` +
-          `<img class="hidden" alt="${esc(cam.name)}">` +
-          `<figcaption><span>${esc(cam.name)} <span class="muted">${esc(kind)}</span></span>` +
+          `<button type="button" class="cam-view" aria-pressed="false"` +
+          ` aria-label="Enlarge ${esc(name)}" title="Enlarge (Esc restores)">` +
+          `<span class="noframe">waiting for a frame</span>` +
+          `<img class="hidden" alt="${esc(name)}"></button>` +
+          `<figcaption><span>${esc(name)} <span class="muted">${esc(where)}</span></span>` +
           `<span class="age"></span></figcaption>`;
         this.root.append(fig);
         t = { fig, img: fig.querySelector("img"), placeholder: fig.querySelector(".noframe"),
@@ -68,6 +92,19 @@ export class CameraGrid {
       t.cam = cam;
     }
     this.refreshAges();
+  }
+
+  /** Enlarge one tile to the grid's full width (null: none), in place. */
+  enlarge(id) {
+    this.enlargedId = this.tiles.has(id) ? id : null;
+    for (const [tid, t] of this.tiles) {
+      const on = tid === this.enlargedId;
+      t.fig.classList.toggle("enlarged", on);
+      const b = t.fig.querySelector("button.cam-view");
+      b.setAttribute("aria-pressed", String(on));
+      b.title = on ? "Restore (Esc)" : "Enlarge (Esc restores)";
+    }
+    this.tiles.get(this.enlargedId)?.fig.scrollIntoView({ block: "nearest" });
   }
 
   refreshAges() {

@@ -146,6 +146,7 @@ class ExperimenterPage {
     const t0 = events.length ? events[0].stamp_s : 0;
     const summaries = events.filter((e) => e.kind === "belief_summary");
     const rooms = summaries.length ? Object.keys(summaries[0].payload.room_probs) : [];
+    // Their colours are the samples' in the legend under the charts (.legend .dash, panel.css).
     const marks = events.filter((e) => HUMAN.has(e.kind)).map((e) => ({ t: e.stamp_s - t0, color: e.kind === "answer" ? "#9467bd" : "#2ca02c" }));
     lineChart($("#plot-rooms"), {
       title: "Room probabilities", xLabel: "time [s]", yLabel: "P(room)", yMin: 0, yMax: 1, marks,

@@ -3,6 +3,7 @@ import { api, ApiError, esc, requireToken, sessionPath, showError } from "./api.
 import { CameraGrid } from "./cameras.js";
 import { CaptureDialog } from "./capture.js";
 import { Composer } from "./composer.js";
+import { EventList } from "./events.js";
 import { MapView } from "./mapview.js";
 import { QuestionList } from "./questions.js";
 import { StatusBar } from "./status.js";
@@ -10,7 +11,6 @@ import { LiveSocket } from "./ws.js";
 
 const PULL = new Set(["pull_only", "both"]);
 const PUSH = new Set(["push_only", "both"]);
-const MAX_EVENTS_SHOWN = 40;
 
 const $ = (sel) => document.querySelector(sel);
 
@@ -42,6 +42,7 @@ class OperatorPage {
     this.status = new StatusBar($("#status"));
     this.map = new MapView($("#map"));
     this.cams = new CameraGrid($("#cams"), sessionId);
+    this.events = new EventList($("#events"), $("#events-more"));
     this.seenEvents = new Set();
     window.cnrPanel = this; // the browser tests read counters from here
   }
@@ -212,9 +213,7 @@ class OperatorPage {
     const t = new Date(ev.stamp_s * 1000).toLocaleTimeString();
     li.innerHTML = `<span class="muted">${esc(t)}</span> ${esc(eventText(ev))}`;
     li.dataset.kind = ev.kind;
-    const list = $("#events");
-    list.prepend(li);
-    while (list.children.length > MAX_EVENTS_SHOWN) list.lastElementChild.remove();
+    this.events.add(li);
   }
 
   onMessage(m) {
