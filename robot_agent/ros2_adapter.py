@@ -9,8 +9,11 @@ robot's liveliness token while it runs; each waypoint from the server goes back 
 server sees an ordinary robot and needs no change.
 
 The adapter gets an open ``zenoh.Session`` (one per process, shared by all adapters of a config
-file): it authenticates like any robot. Zenoh callbacks run on Zenoh's threads; they convert,
-publish and count, and never raise (bad messages are counted by reason in :attr:`stats`).
+file): it authenticates like any robot. zenoh-python runs each subscriber's callbacks on a thread
+of its own, so the robot's topics are handled in no order relative to one another, and a
+callback may still run after its subscriber is undeclared; the callbacks convert, publish and
+count, never raise (bad messages are counted by reason in :attr:`stats`), and :meth:`stop`
+waits for those in flight before it undeclares the publishers they use.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ from robot_agent import wire
 
 log = logging.getLogger(__name__)
 _BAD_KEY_CHARS = frozenset("*$#?")
+#: How long :meth:`Ros2Adapter.stop` waits for callbacks in flight (a put blocked by congestion)
+#: before it undeclares anyway: Ctrl-C must not hang on a stuck link.
+STOP_WAIT_S = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,9 +83,14 @@ class Ros2Adapter:
         self._last_odom: wire.Odometry | None = None
         self._last_frame_t = -float("inf")
         self._entities: list[Any] = []
+        self._idle = threading.Condition()  # guards the two below
+        self._in_flight = 0  # callbacks running now
+        self._closing = False  # set by stop(): callbacks still queued do nothing
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Self:
+        with self._idle:
+            self._closing = False
         s, site, rid = self.session, self.site, self.id
         cc_drop, cc_block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         json_enc = zenoh.Encoding(wire.JSON_ENCODING)
@@ -104,6 +115,14 @@ class Ros2Adapter:
         return self
 
     def stop(self) -> None:
+        # A callback still putting on a publisher makes its undeclare fail ("Already
+        # borrowed"), and one run after it puts on an undeclared publisher: let those in flight
+        # finish, and turn away the rest, before anything is undeclared.
+        with self._idle:
+            self._closing = True
+            if not self._idle.wait_for(lambda: self._in_flight == 0, timeout=STOP_WAIT_S):
+                log.warning("ros2 %s: %d callback(s) still running after %.0f s; stopping "
+                            "anyway", self.id, self._in_flight, STOP_WAIT_S)
         for ent in reversed(self._entities):
             try:
                 ent.undeclare()
@@ -128,6 +147,10 @@ class Ros2Adapter:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
+            with self._idle:
+                if self._closing:
+                    return
+                self._in_flight += 1
             key = str(sample.key_expr)
             try:
                 handle(key, sample.payload.to_bytes())
@@ -136,6 +159,10 @@ class Ros2Adapter:
             except Exception as err:  # a Zenoh callback must survive anything a peer sends
                 log.exception("ros2 %s: handling %s failed", self.id, key)
                 self.stats.reject(wire.WireError("internal", f"{key}: {type(err).__name__}"))
+            finally:
+                with self._idle:
+                    self._in_flight -= 1
+                    self._idle.notify_all()
         return on_sample
 
     def _on_odom(self, key: str, payload: bytes) -> None:
@@ -170,7 +197,9 @@ class Ros2Adapter:
             raise wire.WireError("unknown_topic", f"{key}: expected a waypoint")
         with self._lock:
             start = self._last_odom
-        # The path first: a navigator that follows it has it before the goal arrives.
+        # The path first, but the two are separate topics, ordered neither by zenoh-python
+        # (a thread per subscriber) nor by DDS behind the bridge: both carry the waypoint's
+        # stamp, by which a navigator pairs them.
         self._path.put(rm.path_to_cdr(wp, self.frames, start))
         self._goal.put(rm.goal_to_cdr(wp, self.frames, start))
         self._count("goal")

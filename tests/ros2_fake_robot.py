@@ -5,9 +5,10 @@ It speaks only ROS 2 messages, serialised as CDR with ``rosbags`` directly (not 
 ``cop1/odom``): ``nav_msgs/msg/Odometry`` at 10 Hz in the ``odom`` frame, a
 ``geometry_msgs/msg/PointStamped`` in the ``map`` frame whenever the target is in its viewcone,
 a ``sensor_msgs/msg/CompressedImage`` now and then; it drives toward every
-``geometry_msgs/msg/PoseStamped`` on ``goal_pose`` (through the latest ``nav_msgs/msg/Path``
-on ``cnr/path`` when it ends at that goal), as Nav2 would. It moves with the simulator's
-unicycle so it never crosses a wall.
+``geometry_msgs/msg/PoseStamped`` on ``goal_pose`` (through the ``nav_msgs/msg/Path`` on
+``cnr/path`` of the same stamp, which may come before or after the goal: the two topics are not
+ordered with each other), as Nav2 would. It moves with the simulator's unicycle so it never
+crosses a wall.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ def _stamp(t: float) -> Any:
 
 def _header(t: float, frame: str) -> Any:
     return T["std_msgs/msg/Header"](stamp=_stamp(t), frame_id=frame)
+
+
+def _stamp_of(msg: Any) -> tuple[int, int]:
+    return msg.header.stamp.sec, msg.header.stamp.nanosec
 
 
 def cdr(msg: Any) -> bytes:
@@ -88,6 +93,7 @@ class FakeRos2Robot:
         self.period = 1.0 / rate_hz
         self.goals: list[tuple[Any, float]] = []  # (PoseStamped, receive wall time)
         self.paths: list[Any] = []
+        self._route_of: tuple[int, int] | None = None  # stamp of the goal driven to
         self.detections = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -120,20 +126,28 @@ class FakeRos2Robot:
         msg = TS.deserialize_cdr(sample.payload.to_bytes(), "nav_msgs/msg/Path")
         with self._lock:
             self.paths.append(msg)
+            if self.goals and _stamp_of(msg) == self._route_of:  # the goal came first
+                self._route(self.goals[-1][0], msg)
 
     def _on_goal(self, sample: zenoh.Sample) -> None:
         now = time.time()
         goal = TS.deserialize_cdr(sample.payload.to_bytes(), "geometry_msgs/msg/PoseStamped")
-        gx, gy = goal.pose.position.x, goal.pose.position.y
         with self._lock:
             self.goals.append((goal, now))
-            path = self.paths[-1] if self.paths else None
-            pts = [(gx, gy)]
-            if path is not None and path.poses:
-                last = path.poses[-1].pose.position
-                if (last.x, last.y) == (gx, gy):
-                    pts = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
-            self.sim.set_waypoints(pts)
+            self._route_of = _stamp_of(goal)
+            path = next((p for p in reversed(self.paths) if _stamp_of(p) == self._route_of),
+                        None)
+            self._route(goal, path)
+
+    def _route(self, goal: Any, path: Any | None) -> None:
+        """Drive to ``goal``, through ``path`` when it ends there (caller holds the lock)."""
+        gx, gy = goal.pose.position.x, goal.pose.position.y
+        pts = [(gx, gy)]
+        if path is not None and path.poses:
+            last = path.poses[-1].pose.position
+            if (last.x, last.y) == (gx, gy):
+                pts = [(p.pose.position.x, p.pose.position.y) for p in path.poses]
+        self.sim.set_waypoints(pts)
 
     def _run(self) -> None:
         tick = 0

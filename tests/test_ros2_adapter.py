@@ -5,6 +5,7 @@ ordinary robot, through a session to a confirmed capture."""
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -88,21 +89,52 @@ def test_adapter_forwards_rejects_and_keeps_running(
         assert ad.stats.rejected == {"bad_cdr": 2, "wrong_type": 1, "non_finite": 1,
                                      "bad_frame_id": 1}
         r.put("cop1/odom", good)
+        # Each topic has its own callback thread: the frame is posed at the good odometry
+        # only once that is through (warm-up odometry may still trickle in meanwhile).
+        (o,) = wait_for(lambda: [m for m in inbox.of(wire.Odometry) if m.stamp_s == 50.0],
+                        what="the good odometry forwarded")
         r.put("cop1/cnr/detection", fake.cdr(fake.point(51.0, 3.0, 4.0)))
         r.put("cop1/camera/image_raw/compressed", fake.cdr(fake.image(52.0, fake.jpeg())))
 
-        def latest() -> list[Any] | None:  # warm-up odometry may still trickle in
-            odom = [m for m in inbox.of(wire.Odometry) if m.stamp_s == 50.0]
-            found = [odom, inbox.of(wire.Detection), inbox.of(wire.Frame)]
+        def latest() -> list[Any] | None:
+            found = [inbox.of(wire.Detection), inbox.of(wire.Frame)]
             return found if all(found) else None
 
-        (o,), (d,), (f,) = wait_for(latest, what="odometry, detection and frame forwarded")
+        (d,), (f,) = wait_for(latest, what="detection and frame forwarded")
         assert (o.x_m, o.y_m, o.stamp_s, o.v_mps) == (1.0, 2.0, 50.0, 0.1)
         assert (d.target_x_m, d.target_y_m, d.confidence) == (3.0, 4.0, 1.0)
         assert (f.source_id, f.width_px, f.pose_x_m) == ("cop1", 64, 1.0)
         assert (ad.forwarded["detection"], ad.forwarded["frame"]) == (1, 1)
         assert ad.forwarded["odom"] >= 2  # the warm-up and the good one
     wait_for(lambda: inbox.alive.count("cnr/lab/robot/cop1/alive") == 2, what="token deleted")
+
+
+def test_stop_while_the_robot_streams(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """zenoh-python runs each subscriber's callbacks on a thread of its own, and runs those
+    already queued after the subscriber is undeclared: stop() must neither fail on a publisher
+    a callback is using ("Already borrowed") nor leave callbacks that put on undeclared ones."""
+    a, r = pair
+    odom = fake.cdr(fake.odometry(1.0, 1.0, 2.0, 0.0, 0.0, 0.0))
+    done = threading.Event()
+
+    def stream() -> None:  # as fast as it can, still sending while the adapter stops
+        while not done.is_set():
+            r.put("cop1/odom", odom)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    stopped: list[tuple[Ros2Adapter, int]] = []
+    try:
+        for _ in range(20):
+            ad = Ros2Adapter(a, "lab", "cop1", "/cop1", frame_hz=0.0).start()
+            wait_for(lambda ad=ad: ad.forwarded["odom"] > 30, what="odometry streaming through")
+            ad.stop()
+            stopped.append((ad, ad.forwarded["odom"]))
+    finally:
+        done.set()
+        streamer.join(timeout=5)
+    for ad, n in stopped:  # nothing handled after stop() returned, nothing failed
+        assert (ad.forwarded["odom"], ad.stats.rejected) == (n, {})
 
 
 def test_waypoint_becomes_path_then_goal(pair: tuple[zenoh.Session, zenoh.Session]) -> None:
@@ -204,15 +236,28 @@ def test_camera_frames_are_thinned_to_frame_hz(pair: tuple[zenoh.Session,
     a, r = pair
     inbox = Inbox(a)
     now = [100.0]
-    with Ros2Adapter(a, "lab", "cop1", "/cop1", frame_hz=2.0, clock=lambda: now[0]) as ad:
-        wait_for(lambda: "cnr/lab/robot/cop1/alive" in inbox.alive, what="liveliness token")
+    looked: list[float] = []  # the adapter reads the clock once per image, in arrival order
+
+    def clock() -> float:
+        looked.append(now[0])
+        return now[0]
+
+    robot_saw: list[str] = []
+    r.liveliness().declare_subscriber("cnr/lab/robot/cop1/alive",
+                                      lambda s: robot_saw.append(str(s.kind)), history=True)
+    with Ros2Adapter(a, "lab", "cop1", "/cop1", frame_hz=2.0, clock=clock) as ad:
+        # The adapter declares its token after its subscribers, and a session learns another's
+        # declarations in order: once the robot's side sees the token, no put of it is lost.
+        wait_for(lambda: robot_saw, what="the adapter's token at the robot's side")
         image = fake.cdr(fake.image(1.0, fake.jpeg()))
         for _ in range(3):  # a 30 Hz camera: within half a second, one frame goes on
             r.put("cop1/camera/image_raw/compressed", image)
-        r.put("cop1/odom", fake.cdr(fake.odometry(1.0, 1.0, 2.0, 0.0, 0.0, 0.0)))
-        wait_for(lambda: ad.forwarded["odom"] == 1, what="the odometry after the images")
+        # Images are handled in order, one thread per topic: the third clock reading comes
+        # after the first two images are done with, and the third is judged by it.
+        wait_for(lambda: len(looked) == 3, what="the three images handled")
         assert ad.forwarded["frame"] == 1
         now[0] += 0.5
         r.put("cop1/camera/image_raw/compressed", image)
         wait_for(lambda: ad.forwarded["frame"] == 2, what="the next frame half a second on")
-    assert len(inbox.of(wire.Frame)) == 2 and ad.stats.rejected == {}
+    wait_for(lambda: len(inbox.of(wire.Frame)) == 2, what="two frames at the server side")
+    assert ad.stats.rejected == {}

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
@@ -97,7 +96,10 @@ def test_cnr_ros2_runs_a_config_file_with_user_and_password(tmp_path: Path) -> N
                 f"{s.kind == zenoh.SampleKind.PUT}:{s.key_expr}"), history=True)
         env = {**os.environ, "CNR_ZENOH_USER": "robot", "CNR_ZENOH_PASSWORD": "secret",
                "PYTHONUNBUFFERED": "1"}
-        cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "ros2", "--config",
+        # Started as a non-interactive shell starts a background job, with SIGINT ignored
+        # (as when the suite itself runs in the background): Ctrl-C must still stop it.
+        cmd = ["sh", "-c", 'trap "" INT; exec "$0" "$@"', sys.executable, "-c",
+               "from cnr.cli import main; main()", "ros2", "--config",
                str(tmp_path / "robots.yaml"), "--connect", endpoint]
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         try:
@@ -118,11 +120,9 @@ def test_cnr_ros2_runs_a_config_file_with_user_and_password(tmp_path: Path) -> N
             try:
                 out = proc.communicate(timeout=30)[0].decode()
             except subprocess.TimeoutExpired:
-                # Seen only in full-suite runs from a fresh clone: the child went on printing
-                # its status lines after SIGINT (cause not found). SIGTERM then, and say so.
-                proc.terminate()
-                out = proc.communicate(timeout=30)[0].decode()
-                warnings.warn("cnr ros2 ignored SIGINT; stopped with SIGTERM", stacklevel=1)
-        assert proc.returncode in (0, -signal.SIGTERM), out
+                proc.kill()
+                out = proc.communicate()[0].decode()
+                raise AssertionError(f"cnr ros2 ignored SIGINT:\n{out}") from None
+        assert proc.returncode == 0, out
         assert "ros2 tb4: turtle/odometry/filtered -> cnr/lab/robot/tb4/odom" in out
         wait_for(lambda: "False:cnr/lab/robot/tb4/alive" in alive, what="token released")

@@ -2,11 +2,7 @@
 ``ros2-bridge``) and ``cnr ros2`` (``ros2-adapter``) each authenticate, the robot's topics
 reach the server through the adapter and the server's goals reach the robot, while neither
 identity may speak outside its part (the bridge puts no cnr key; another cop puts no ROS
-topic of this robot).
-
-Named to run last: run before tests/test_ros2_adapter.py and test_ros2_cli.py in one pytest
-process, their fake robot then detected nothing and an adapter ignored SIGINT (seen in CI;
-not reproduced with -s, cause not found yet). Each passes on its own."""
+topic of this robot)."""
 
 from __future__ import annotations
 
