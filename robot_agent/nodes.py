@@ -1,9 +1,10 @@
 """Zenoh nodes for the simulated cop, robber and security cameras.
 
 Each node gets an open ``zenoh.Session`` (it does not own it), declares its publishers,
-subscribers and liveliness token in :meth:`start`, runs its step at a fixed rate on its own
-thread and undeclares everything in :meth:`stop`. Zenoh callbacks run on Zenoh's threads: they
-only decode (counting rejects in ``stats``) and hand the message over under a lock.
+subscribers and liveliness token in :meth:`start` (``zenoh_entities.Entities``), runs its step
+at a fixed rate on its own thread and undeclares everything in :meth:`stop`. Zenoh callbacks run
+on Zenoh's threads, one per subscriber: they only decode (counting rejects in ``stats``) and
+hand the message over under a lock.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from robot_agent.sim_world import (
     camera_sees,
     viewcone_sees,
 )
+from robot_agent.zenoh_entities import Entities
 
 log = logging.getLogger(__name__)
 Clock = Callable[[], float]
@@ -57,12 +59,13 @@ class _Node:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._entities: list[Any] = []
+        self._entities = Entities(session, f"{self.kind} {ident}")
 
     # -- lifecycle
     def start(self) -> Self:
         if self._thread is not None:
             raise RuntimeError(f"{type(self).__name__} {self.id!r} already started")
+        self._entities.open()
         self._declare()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"cnr-{self.id}", daemon=True)
@@ -74,12 +77,7 @@ class _Node:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        for ent in reversed(self._entities):
-            try:
-                ent.undeclare()
-            except zenoh.ZError:  # already gone with a closed session: nothing to release
-                pass
-        self._entities.clear()
+        self._entities.close()
 
     def __enter__(self) -> Self:
         return self.start()
@@ -93,29 +91,17 @@ class _Node:
 
     # -- helpers for subclasses
     def _publisher(self, key: str, encoding: str, reliable: bool = False) -> zenoh.Publisher:
-        # Streams (odometry, truth, frames) drop under congestion: a stale sample is worthless.
-        # Events (detections) block: losing one loses information.
-        cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),
-                                             congestion_control=cc)
-        self._entities.append(pub)
-        return pub
+        return self._entities.publisher(key, encoding, reliable)
 
     def _subscribe(self, key: str, handle: Callable[[wire.Message], None]) -> None:
-        def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind != zenoh.SampleKind.PUT:
-                return
-            msg = self.stats.decode(str(sample.key_expr), sample.payload.to_bytes())
+        def on_payload(key: str, payload: bytes) -> None:
+            msg = self.stats.decode(key, payload)
             if msg is not None:
-                try:
-                    handle(msg)
-                except Exception:  # a Zenoh callback must never raise into Zenoh
-                    log.exception("%s %s: handling %s failed", self.kind, self.id, sample.key_expr)
-        self._entities.append(self.session.declare_subscriber(key, on_sample))
+                handle(msg)
+        self._entities.subscribe(key, on_payload)
 
     def _token(self, kind: str, ident: str) -> None:
-        key = wire.liveliness_key(self.site, kind, ident)
-        self._entities.append(self.session.liveliness().declare_token(key))
+        self._entities.token(self.site, kind, ident)
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz

@@ -13,7 +13,8 @@ file): it authenticates like any robot. zenoh-python runs each subscriber's call
 of its own, so the robot's topics are handled in no order relative to one another, and a
 callback may still run after its subscriber is undeclared; the callbacks convert, publish and
 count, never raise (bad messages are counted by reason in :attr:`stats`), and :meth:`stop`
-waits for those in flight before it undeclares the publishers they use.
+waits for those in flight before it undeclares the publishers they use
+(``zenoh_entities.Entities``).
 """
 
 from __future__ import annotations
@@ -24,18 +25,16 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Self
 
 import zenoh
 
 from robot_agent import ros2_msgs as rm
 from robot_agent import wire
+from robot_agent.zenoh_entities import Entities
 
 log = logging.getLogger(__name__)
 _BAD_KEY_CHARS = frozenset("*$#?")
-#: How long :meth:`Ros2Adapter.stop` waits for callbacks in flight (a put blocked by congestion)
-#: before it undeclares anyway: Ctrl-C must not hang on a stuck link.
-STOP_WAIT_S = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,53 +81,27 @@ class Ros2Adapter:
         self._lock = threading.Lock()
         self._last_odom: wire.Odometry | None = None
         self._last_frame_t = -float("inf")
-        self._entities: list[Any] = []
-        self._idle = threading.Condition()  # guards the two below
-        self._in_flight = 0  # callbacks running now
-        self._closing = False  # set by stop(): callbacks still queued do nothing
+        self._entities = Entities(session, f"ros2 {self.id}")
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Self:
-        with self._idle:
-            self._closing = False
-        s, site, rid = self.session, self.site, self.id
-        cc_drop, cc_block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
-        json_enc = zenoh.Encoding(wire.JSON_ENCODING)
+        e, site, rid = self._entities, self.site, self.id
+        e.open()
         # Same QoS as the contract: streams drop when congested, events and goals block.
-        self._odom = s.declare_publisher(wire.odom_key(site, rid), encoding=json_enc,
-                                         congestion_control=cc_drop)
-        self._det = s.declare_publisher(wire.detection_key(site, rid), encoding=json_enc,
-                                        congestion_control=cc_block)
-        self._frame = s.declare_publisher(wire.robot_frame_key(site, rid),
-                                          encoding=zenoh.Encoding(wire.FRAME_ENCODING),
-                                          congestion_control=cc_drop)
-        self._goal = s.declare_publisher(self.keys["goal"], congestion_control=cc_block)
-        self._path = s.declare_publisher(self.keys["path"], congestion_control=cc_block)
-        self._entities += [self._odom, self._det, self._frame, self._goal, self._path]
+        self._odom = e.publisher(wire.odom_key(site, rid), wire.JSON_ENCODING)
+        self._det = e.publisher(wire.detection_key(site, rid), wire.JSON_ENCODING, reliable=True)
+        self._frame = e.publisher(wire.robot_frame_key(site, rid), wire.FRAME_ENCODING)
+        self._goal = e.publisher(self.keys["goal"], reliable=True)
+        self._path = e.publisher(self.keys["path"], reliable=True)
         for name, handle in (("odom", self._on_odom), ("detection", self._on_detection),
                              ("image", self._on_image)):
-            self._entities.append(s.declare_subscriber(self.keys[name], self._guard(handle)))
-        self._entities.append(s.declare_subscriber(wire.waypoint_key(site, rid),
-                                                   self._guard(self._on_waypoint)))
-        self._entities.append(s.liveliness().declare_token(
-            wire.liveliness_key(site, "robot", rid)))
+            e.subscribe(self.keys[name], self._guard(handle))
+        e.subscribe(wire.waypoint_key(site, rid), self._guard(self._on_waypoint))
+        e.token(site, "robot", rid)
         return self
 
     def stop(self) -> None:
-        # A callback still putting on a publisher makes its undeclare fail ("Already
-        # borrowed"), and one run after it puts on an undeclared publisher: let those in flight
-        # finish, and turn away the rest, before anything is undeclared.
-        with self._idle:
-            self._closing = True
-            if not self._idle.wait_for(lambda: self._in_flight == 0, timeout=STOP_WAIT_S):
-                log.warning("ros2 %s: %d callback(s) still running after %.0f s; stopping "
-                            "anyway", self.id, self._in_flight, STOP_WAIT_S)
-        for ent in reversed(self._entities):
-            try:
-                ent.undeclare()
-            except zenoh.ZError:  # already gone with a closed session
-                pass
-        self._entities.clear()
+        self._entities.close()
 
     def __enter__(self) -> Self:
         return self.start()
@@ -143,27 +116,16 @@ class Ros2Adapter:
                 f"rejected {self.stats.rejected}")
 
     # ------------------------------------------------------------------ callbacks
-    def _guard(self, handle: Callable[[str, bytes], None]) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind != zenoh.SampleKind.PUT:
-                return
-            with self._idle:
-                if self._closing:
-                    return
-                self._in_flight += 1
-            key = str(sample.key_expr)
+    def _guard(self, handle: Callable[[str, bytes], None]) -> Callable[[str, bytes], None]:
+        def on_payload(key: str, payload: bytes) -> None:
             try:
-                handle(key, sample.payload.to_bytes())
+                handle(key, payload)
             except wire.WireError as err:
                 self.stats.reject(err)
             except Exception as err:  # a Zenoh callback must survive anything a peer sends
                 log.exception("ros2 %s: handling %s failed", self.id, key)
                 self.stats.reject(wire.WireError("internal", f"{key}: {type(err).__name__}"))
-            finally:
-                with self._idle:
-                    self._in_flight -= 1
-                    self._idle.notify_all()
-        return on_sample
+        return on_payload
 
     def _on_odom(self, key: str, payload: bytes) -> None:
         odom = rm.odometry_from_cdr(payload, self.id, self.frames, key)
