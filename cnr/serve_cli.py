@@ -39,7 +39,9 @@ def _settings(host: str, port: int, data_dir: Path | None, listen: str | None,
 
 
 def _log_to_stderr() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    from robot_agent.cli import log_to_stderr
+
+    log_to_stderr()
     # Each 3-D scene's websockets server logs "server listening on" its raw port, which
     # browsers cannot use (they reach the scene through the app): not worth an INFO line.
     logging.getLogger("websockets.server").setLevel(logging.WARNING)

@@ -98,6 +98,11 @@ def _run_until_interrupted(node: AbstractContextManager[object],
             typer.echo("stopping")
 
 
+def log_to_stderr() -> None:
+    """The agents' and the server's log: INFO and up on stderr, time and logger named."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+
+
 def robot(
     role: Annotated[Role, typer.Option(help="cop or robber.")] = Role.cop,
     robot_id: Annotated[str, typer.Option("--id", help="Robot id (key chunk).")] = "cop1",
@@ -120,7 +125,7 @@ def robot(
     from robot_agent import wire
     from robot_agent.nodes import CopNode, RobberNode
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    log_to_stderr()
     try:
         wire.validate_id(robot_id, "--id")
         wire.validate_id(site, "--site")
@@ -176,7 +181,7 @@ def camera(
     from robot_agent import wire
     from robot_agent.nodes import CameraNode
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    log_to_stderr()
     world = _load_world(map_name)
     settings = _settings(connect, listen, zenoh_mode, user, password, tls_root_ca, tls_cert,
                          tls_key)

@@ -8,7 +8,6 @@ Heavy modules (zenoh, rosbags, numpy) are imported when the command runs, not to
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -29,6 +28,7 @@ from robot_agent.cli import (
     ZModeOpt,
     _run_until_interrupted,
     _settings,
+    log_to_stderr,
 )
 
 if TYPE_CHECKING:
@@ -96,7 +96,7 @@ def ros2(
     from robot_agent.ros2_adapter import Ros2Adapter
     from robot_agent.ros2_config import AdaptersConfig, RobotConfig, TopicsConfig, load_config
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    log_to_stderr()
     cfg: AdaptersConfig
     if config is not None:
         given = [f for f, v in (("--id", robot_id), ("--namespace", namespace),

@@ -75,13 +75,7 @@ class FallbackPlanner:
 
     def __init__(self, world: Map) -> None:
         self.world = world
-        self._goals: dict[str, tuple[Point, ...]] = {}
-
-    def goals(self, room: str) -> tuple[Point, ...]:
-        g = self._goals.get(room)
-        if g is None:  # a benign race: two sessions may compute the same tuple
-            g = self._goals[room] = room_goals(self.world, room)
-        return g
+        self.goals = {r: room_goals(world, r) for r in world.room_names()}  # ~2 ms on map A
 
     def decide(self, belief: GaussianMixture, cop_pose: tuple[float, float, float] | None,
                n_questions: int = 3, previous: Plan | None = None) -> Plan:
@@ -90,7 +84,7 @@ class FallbackPlanner:
         kept = previous.search_room if previous is not None else None
         if kept is not None and kept in mass and mass[room] - mass[kept] < SWITCH_MARGIN:
             room = kept  # near-equal rooms: keep searching instead of turning every step
-        goals = self.goals(room)
+        goals = self.goals[room]
         index, steps = 0, 0
         if previous is not None and previous.search_room == room and previous.sweep_index >= 0:
             index, steps = previous.sweep_index, previous.sweep_steps
