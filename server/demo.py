@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
-import shutil
 import signal
 import subprocess
 import sys
@@ -35,7 +34,7 @@ from robot_agent.parent_watch import ParentPipe
 from server.auth import operator_id
 from server.demo_zenoh import DemoZenoh, make_demo_zenoh
 from server.event_payloads import Condition
-from server.map_library import SUFFIXES
+from server.map_library import replace_map_file
 from server.panel_links import panel_link
 from server.planner import load_hierarchical
 from server.sessions import FINAL
@@ -149,14 +148,7 @@ def demo_map(settings: Settings, map_file: Path | None) -> DemoMap:
             raise MapError([MapProblem(str(path), "name", f"{world.name!r} is a bundled map's "
                                        "name; give your map another")])
         return DemoMap(world.name, world.name, bundled)
-    folder = settings.maps_folder
-    folder.mkdir(parents=True, exist_ok=True)
-    for old in folder.iterdir():
-        if old.stem == world.name and old.suffix.lower() in SUFFIXES:
-            old.unlink()
-    suffix = path.suffix.lower() if path.suffix.lower() in SUFFIXES else ".yaml"
-    kept = folder / f"{world.name}{suffix}"
-    shutil.copyfile(path, kept)
+    kept = replace_map_file(settings.maps_folder, world, path)
     return DemoMap(world.name, str(kept), world)
 
 

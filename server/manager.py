@@ -12,8 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from maps import BUNDLED, bundled_map_path
-from maps.loader import load_map
 from maps.model import Map
 from policies.belief.observation_models import clipped, viewcone_polygon
 from robot_agent import wire
@@ -31,10 +29,6 @@ log = logging.getLogger(__name__)
 #: The experimenter's scene redraws the robber's truth at most this often (robbers publish at
 #: 10 Hz; every redraw resends the whole track to the browser).
 TRUTH_PERIOD_S = 0.2
-
-
-def load_worlds() -> dict[str, Map]:
-    return {name: load_map(bundled_map_path(name)) for name in BUNDLED}
 
 
 class SessionManager:
@@ -290,4 +284,4 @@ class SessionManager:
             s.stop_loop()
 
 
-__all__ = ["SessionManager", "UnknownSession", "load_worlds"]
+__all__ = ["SessionManager", "UnknownSession"]

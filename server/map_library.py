@@ -33,6 +33,14 @@ class MapLibrary:
     #: Files of the folder that did not load, with their problems.
     problems: list[MapProblem] = field(default_factory=list)
     folder: Path | None = None
+    #: The folder's file of each map loaded from it or uploaded.
+    files: dict[str, Path] = field(default_factory=dict)
+
+    def ref(self, name: str) -> str:
+        """What ``cnr solve`` and the agents take for map ``name``: its file in the folder,
+        or a bundled map's name."""
+        path = self.files.get(name)
+        return str(path) if path is not None else name
 
 
 def load_library(folder: Path | None) -> MapLibrary:
@@ -54,6 +62,7 @@ def load_library(folder: Path | None) -> MapLibrary:
             log.warning("maps: %s skipped: its name %r is taken", path, m.name)
             continue
         lib.worlds[m.name] = m
+        lib.files[m.name] = path
     return lib
 
 
@@ -76,18 +85,46 @@ def add_map(lib: MapLibrary, text: str, filename: str = "upload.yaml") -> Map:
             m = load_map(tmp)
         except MapError as e:  # name the upload, not the temp file
             raise MapError([MapProblem(source, p.field, p.reason) for p in e.problems]) from None
-        if not _SAFE_NAME.match(m.name):
-            raise MapError([MapProblem(source, "name", f"{m.name!r}: use letters, digits, "
-                                       "'-' and '_' (it names a file on the server)")])
+        check_file_name(m, source)
         old = lib.worlds.get(m.name)
         if old is not None:
             if old.digest != m.digest:
                 raise MapError([MapProblem(source, "name", f"map name {m.name!r} is taken by "
                                            "a different map; rename it")])
             return old  # the same map again: nothing to write
-        os.replace(tmp, lib.folder / f"{m.name}{suffix}")
+        dest = lib.folder / f"{m.name}{suffix}"
+        os.replace(tmp, dest)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     lib.worlds[m.name] = m
+    lib.files[m.name] = dest
     return m
+
+
+def check_file_name(world: Map, source: str) -> None:
+    """A map's name becomes its file's name in the folder: ``MapError`` unless it is safe."""
+    if not _SAFE_NAME.match(world.name):
+        raise MapError([MapProblem(source, "name", f"{world.name!r}: use letters, digits, "
+                                   "'-' and '_' (it names a file on the server)")])
+
+
+def replace_map_file(folder: Path, world: Map, source: Path) -> Path:
+    """Copy the checked map file ``source`` into ``folder`` as ``<name><suffix>``, replacing
+    any older file of that map name (the file given wins); the copy is atomic."""
+    check_file_name(world, str(source))
+    folder.mkdir(parents=True, exist_ok=True)
+    suffix = source.suffix.lower() if source.suffix.lower() in SUFFIXES else ".yaml"
+    fd, tmp = tempfile.mkstemp(prefix=".copy-", suffix=suffix, dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(source.read_bytes())
+        for old in folder.iterdir():
+            if old.stem == world.name and old.suffix.lower() in SUFFIXES:
+                old.unlink()
+        dest = folder / f"{world.name}{suffix}"
+        os.replace(tmp, dest)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return dest

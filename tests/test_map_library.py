@@ -103,3 +103,43 @@ def test_a_failed_solve_says_why_and_keeps_the_fallback(tmp_path: Path, map_a) -
     assert any(s.startswith("map mapA: solve failed, the fallback planner keeps driving: cnr "
                             "solve exited with 2") for s in said), said
     assert not solved and not (tmp_path / "policies").exists()
+
+
+def test_uploading_a_bundled_map_again_solves_it_by_its_name(tmp_path: Path) -> None:
+    # It was a 500: the upload looked for the map's file in the folder, and a bundled map
+    # has none there.
+    from maps import bundled_map_path
+
+    cfg = settings(tmp_path, free_port(), viser_enabled=False,
+                   solve_args="--beliefs 6 --iterations 2 --upper-beliefs 10 "
+                              "--upper-iterations 20 --workers 1")
+    with TestClient(create_app(cfg)) as c:
+        r = c.post("/api/maps", headers=EX_H, json={
+            "filename": "mapA.yaml", "text": bundled_map_path("mapA").read_text()})
+        assert r.status_code == 201, r.text
+        assert r.json()["name"] == "mapA" and r.json()["solve"]["state"] == "solving"
+        assert not list(cfg.maps_folder.glob("mapA.*"))  # bundled: nothing copied
+
+
+def test_the_demos_map_file_replaces_its_older_copy_and_needs_a_safe_name(tmp_path: Path
+                                                                          ) -> None:
+    from maps.fields import MapError
+    from server.demo import demo_map
+
+    cfg = settings(tmp_path, free_port(), viser_enabled=False)
+    cfg.maps_folder.mkdir(parents=True)
+    (cfg.maps_folder / "annex.json").write_text("{}")  # an older copy, another suffix
+    floor = tmp_path / "floor.yaml"
+    floor.write_text(_yaml(name="annex"))
+    dm = demo_map(cfg, floor)
+    assert dm.ref == str(cfg.maps_folder / "annex.yaml")
+    assert sorted(p.name for p in cfg.maps_folder.iterdir()) == ["annex.yaml"]
+    climbing = tmp_path / "climb.yaml"
+    climbing.write_text(_yaml(name="../outside"))
+    try:
+        demo_map(cfg, climbing)
+    except MapError as e:
+        assert [p.field for p in e.problems] == ["name"], e.problems
+    else:
+        raise AssertionError("a map named '../outside' was accepted")
+    assert not (cfg.maps_folder.parent / "outside.yaml").exists()

@@ -57,10 +57,9 @@ def upload_map(body: MapUpload, request: Request, _: Experimenter,
     except MapError as e:
         return JSONResponse(status_code=422, content={"detail": [
             {"file": p.file, "field": p.field, "reason": p.reason} for p in e.problems]})
-    manager.worlds.setdefault(world.name, world)
-    if body.solve and manager.planner(world).name != "hierarchical" and lib.folder is not None:
-        path = next(p for p in lib.folder.iterdir() if p.stem == world.name)
-        _jobs(request).start(world, path)
+    # (add_map put it in lib.worlds, which is the manager's own dict of maps.)
+    if body.solve and manager.planner(world).name != "hierarchical":
+        _jobs(request).start(world, lib.ref(world.name))
     return JSONResponse(status_code=201, content={
         "name": world.name, "digest": world.digest, "rooms": len(world.rooms),
         **solve_status(request, manager, world.name)})
