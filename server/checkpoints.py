@@ -31,12 +31,10 @@ from typing import Any
 import numpy as np
 
 from maps.model import Map
-from policies.belief.codebook import Codebook
-from policies.belief.filter_step import fusion_step, initial_belief
 from policies.belief.params import FusionParams
 from policies.mixtures.gaussian import GaussianMixture
 from server.event_payloads import EventKind
-from server.session_replay import InputLog
+from server.session_replay import InputLog, replay_belief
 
 log = logging.getLogger(__name__)
 
@@ -183,14 +181,5 @@ def resume(world: Map, checkpoint: Checkpoint | None,
            params: FusionParams | None = None) -> tuple[GaussianMixture, InputLog]:
     """:func:`server.session_replay.replay_belief` started from ``checkpoint`` (or from the
     prior when ``None``) over the ``events`` after it."""
-    p = params or FusionParams()
-    codebook = Codebook(world, p)
-    if checkpoint is None:
-        belief, inputs = initial_belief(world, p.initial_mixands), InputLog(world)
-    else:
-        belief, inputs = checkpoint.belief, checkpoint.log
-    for kind, payload, seq, stamp in events:
-        step = inputs.feed(kind, payload, seq, stamp)
-        if step is not None:
-            belief = fusion_step(belief, step, codebook).belief
-    return belief, inputs
+    start = None if checkpoint is None else (checkpoint.belief, checkpoint.log)
+    return replay_belief(world, events, params, start)

@@ -125,13 +125,14 @@ class InputLog:
 def replay_belief(
     world: Map, events: Iterable[tuple[EventKind | str, Mapping[str, Any], int, float]],
     params: FusionParams | None = None,
+    start: tuple[GaussianMixture, InputLog] | None = None,
 ) -> tuple[GaussianMixture, InputLog]:
     """The belief after every step in ``events`` (``(kind, payload, seq, stamp_s)``), and the
-    log state (pending inputs, open questions) to carry on from."""
+    log state (pending inputs, open questions) to carry on from; from ``start`` (a belief and
+    the log state it was saved with: a checkpoint) instead of the prior when given."""
     p = params or FusionParams()
     codebook = Codebook(world, p)
-    belief = initial_belief(world, p.initial_mixands)
-    log = InputLog(world)
+    belief, log = start or (initial_belief(world, p.initial_mixands), InputLog(world))
     for kind, payload, seq, stamp in events:
         step = log.feed(kind, payload, seq, stamp)
         if step is not None:
