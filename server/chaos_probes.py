@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -36,6 +34,7 @@ from policies.mixtures.gaussian import GaussianMixture
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
 from server.event_payloads import Condition
+from server.local_run import CNR, free_port
 from server.manager import SessionManager
 from server.planner import FallbackPlanner, Plan, Planner
 from server.session_replay import replay_belief, step_inputs_from_events
@@ -47,12 +46,6 @@ from server.store_schema import SessionStatus
 from server.zenoh_bridge import ZenohBridge
 
 SITE, ROBOT = "lab", "cop1"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _until(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.002) -> float:
@@ -83,7 +76,7 @@ def rig(data_dir: Path | None = None, *, odom_stale_s: float = 1.0,
     a temporary folder removed afterwards)."""
     with tempfile.TemporaryDirectory(prefix="cnr-chaos-") as tmp:
         folder = Path(data_dir) if data_dir is not None else Path(tmp)
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         world = load_map(bundled_map_path("mapA"))
         store = EventStore(folder / "chaos.sqlite")
         bridge = ZenohBridge(ZenohSettings(listen=(endpoint,)), SITE)
@@ -103,8 +96,8 @@ def rig(data_dir: Path | None = None, *, odom_stale_s: float = 1.0,
 @contextmanager
 def robot_process(endpoint: str, robot_id: str = ROBOT) -> Iterator[subprocess.Popen[bytes]]:
     """A simulated cop, ``cnr robot``, in its own process connecting to ``endpoint``."""
-    cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "robot", "--role", "cop",
-           "--id", robot_id, "--site", SITE, "--map", "mapA", "--connect", endpoint]
+    cmd = [*CNR, "robot", "--role", "cop", "--id", robot_id, "--site", SITE, "--map", "mapA",
+           "--connect", endpoint]
     proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:

@@ -18,7 +18,6 @@ import os
 import secrets
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -34,13 +33,11 @@ from robot_agent.parent_watch import ParentPipe
 from server.auth import operator_id
 from server.demo_zenoh import DemoZenoh, make_demo_zenoh
 from server.event_payloads import Condition
+from server.local_run import CNR
 from server.map_library import replace_map_file
 from server.panel_links import panel_link
-from server.planner import load_hierarchical
 from server.sessions import FINAL
 from server.settings import Settings, split_csv
-
-CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
 
 
 def agent_endpoint(settings: Settings) -> str:
@@ -109,8 +106,7 @@ def _solve_in_background(app: Any, settings: Settings, parent: ParentPipe,
     pipe, so it ends with the demo even when the demo is killed; the server stops it with
     the demo otherwise."""
     world = app.state.manager.worlds[demo_map.name]
-    policy_dir = settings.policy_dir or settings.data_dir
-    if load_hierarchical(world, policy_dir) is not None:
+    if app.state.manager.planner(world).name == "hierarchical":  # a current policy loaded
         return
     job = app.state.solve_jobs.start(
         world, demo_map.ref,

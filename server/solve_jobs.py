@@ -15,7 +15,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,11 +23,11 @@ from typing import Any
 
 from maps.model import Map
 from policies.planning.solve_map import UPPER_TASK
+from server.local_run import CNR
 from server.policy_file import default_policy_path
 from server.solve_progress import SolveProgress, follow
 
 log = logging.getLogger(__name__)
-CNR = [sys.executable, "-c", "from cnr.cli import main; main()"]
 #: Starts the solver's command, its stderr piped (the progress lines are read from it).
 Spawn = Callable[[list[str]], "subprocess.Popen[bytes]"]
 

@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from cnr.bench.serve_process import free_port
+from server.local_run import free_port
 
 SITE, VICTIM = "lab", "cop1"
 #: Peers that are not the victim cop: no credentials, its name with a wrong password, and

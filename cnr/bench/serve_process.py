@@ -2,27 +2,21 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 
+from server.auth import operator_id
+from server.local_run import CNR, free_port
+
 OP_TOKEN, EX_TOKEN = "bench-op", "bench-ex"
 OP_H = {"Authorization": f"Bearer {OP_TOKEN}"}
 EX_H = {"Authorization": f"Bearer {EX_TOKEN}"}
 #: The operator's public id (``server.auth.operator_id``), to grant it a session.
-OP_ID = "op-" + hashlib.sha256(OP_TOKEN.encode()).hexdigest()[:12]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+OP_ID = operator_id(OP_TOKEN)
 
 
 class ServeProcess:
@@ -39,7 +33,7 @@ class ServeProcess:
         env = {**os.environ, "CNR_OPERATOR_TOKENS": OP_TOKEN, "CNR_EXPERIMENTER_TOKENS": EX_TOKEN,
                "CNR_VISER_ENABLED": "false", "CNR_ROBOT_GRACE_S": "3600",
                "CNR_WEB_DIR": str(self.data_dir / "no-web"), **self.extra_env}
-        cmd = [sys.executable, "-c", "from cnr.cli import main; main()", "serve", "--port",
+        cmd = [*CNR, "serve", "--port",
                str(self.port), "--data-dir", str(self.data_dir), "--zenoh-listen",
                f"tcp/127.0.0.1:{free_port()}", "--rate", str(self.rate_hz)]
         t0 = time.perf_counter()

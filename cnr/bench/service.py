@@ -9,7 +9,6 @@ one Zenoh session per simulated robot publishing 10 Hz odometry and receiving wa
 
 from __future__ import annotations
 
-import socket
 import tempfile
 import threading
 import time
@@ -22,15 +21,10 @@ import zenoh
 from cnr.bench.service_ros2 import ROBOT_ID, Ros2BenchRobot
 from robot_agent import wire
 from robot_agent.zenoh_config import ZenohSettings
+from server.local_run import free_port
 
 OP = "bench-op"
 EX = "bench-ex"
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class BenchRobot:
@@ -79,7 +73,7 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
     from server.auth import operator_id
     from server.settings import Settings
 
-    zport = _port()
+    zport = free_port()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Settings(data_dir=Path(tmp), operator_tokens=OP, experimenter_tokens=EX,
                        zenoh_listen=f"tcp/127.0.0.1:{zport}", policy_rate_hz=rate_hz,
@@ -98,7 +92,7 @@ def run(n_sessions: int, seconds: float, rate_hz: float = 2.0) -> dict[str, Any]
                 live.always_publish = True
                 sessions.append(live)
                 c.post(f"/api/sessions/{sid}/start", headers=hx)
-            ros = Ros2BenchRobot(f"tcp/127.0.0.1:{zport}", _port(), (4.0, 0.3))
+            ros = Ros2BenchRobot(f"tcp/127.0.0.1:{zport}", free_port(), (4.0, 0.3))
             ros_sid = c.post("/api/sessions", json={"map": "mapA", "condition": "both",
                                                     "robot_id": ROBOT_ID}, headers=hx).json()["id"]
             ros_live = app.state.manager.get(ros_sid)
