@@ -38,6 +38,11 @@ def operator_id(token: str) -> str:
     return "op-" + hashlib.sha256(token.encode()).hexdigest()[:12]
 
 
+def operator_ids(tokens: dict[str, str]) -> list[str]:
+    """The public ids of the configured operator tokens (what grants name)."""
+    return [operator_id(t) for t, role in tokens.items() if role == Role.OPERATOR.value]
+
+
 def role_of(tokens: dict[str, str], token: str | None) -> Role | None:
     """The role ``token`` grants, or None; compares in constant time against every token."""
     if not token:

@@ -9,7 +9,14 @@ from pydantic import Field
 
 from maps.model import Map
 from robot_agent.wire import camera_id_for
-from server.auth import Caller, Experimenter, Role, User, bearer, operator_id, principal_of
+from server.auth import (
+    Caller,
+    Experimenter,
+    User,
+    bearer,
+    operator_ids,
+    principal_of,
+)
 from server.routers.deps import Manager
 from server.schemas import Health, HealthBrief, MapSummary
 
@@ -41,14 +48,15 @@ def health(request: Request) -> dict[str, Any]:
         database = f"error: {err}"
     bridge = state.bridge
     zenoh = "ok" if bridge is not None and bridge.session is not None else "down"
-    robots = [] if bridge is None else [
-        {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
-    ]
     manager = getattr(state, "manager", None)
     failed = [] if manager is None else manager.failed()
     ok = database == "ok" and zenoh == "ok" and not failed
     if principal_of(state.tokens, bearer(request)) is None:
         return {"status": "ok" if ok else "degraded"}
+    # Details only for a token: built after the check, not for every unauthenticated probe.
+    robots = [] if bridge is None else [
+        {"id": a.id, "role": a.role, "alive": a.alive} for a in bridge.agents()
+    ]
     return {"status": "ok" if ok else "degraded", "database": database, "zenoh": zenoh,
             "robots": robots, "viser_port": None, "viser": getattr(state, "scene_paths", None),
             "wire": {} if bridge is None else bridge.stats.snapshot(),
@@ -64,8 +72,7 @@ def whoami(who: Caller) -> dict[str, str | None]:
 @router.get("/operators")
 def operators(request: Request, _: Experimenter) -> list[dict[str, str]]:
     """The configured operator tokens by their public ids (what grants name)."""
-    return [{"id": operator_id(t)} for t, role in request.app.state.tokens.items()
-            if role == Role.OPERATOR.value]
+    return [{"id": i} for i in operator_ids(request.app.state.tokens)]
 
 
 @router.get("/maps", response_model=list[MapSummary])

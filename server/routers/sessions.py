@@ -12,7 +12,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 
 from robot_agent.wire import camera_id_for
-from server.auth import Caller, Experimenter, Grants, User, operator_id
+from server.auth import Caller, Experimenter, Grants, User, operator_ids
 from server.event_payloads import Condition
 from server.export import FORMATS, ExportFormat, export_session
 from server.routers.deps import Manager, Session
@@ -41,8 +41,7 @@ def _grants(request: Request) -> Grants:
 
 
 def _known_operator(request: Request, op_id: str, field: str) -> str:
-    known = {operator_id(t) for t, role in request.app.state.tokens.items() if role == "operator"}
-    if op_id not in known:
+    if op_id not in operator_ids(request.app.state.tokens):
         raise HTTPException(422, f"{field}: no configured operator token has id {op_id!r} "
                                  "(GET /api/operators lists them)")
     return op_id
