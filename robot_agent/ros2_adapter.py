@@ -162,8 +162,9 @@ class Ros2Adapter:
         # The path first, but the two are separate topics, ordered neither by zenoh-python
         # (a thread per subscriber) nor by DDS behind the bridge: both carry the waypoint's
         # stamp, by which a navigator pairs them.
-        self._path.put(rm.path_to_cdr(wp, self.frames, start))
-        self._goal.put(rm.goal_to_cdr(wp, self.frames, start))
+        path, goal = rm.route_to_cdr(wp, self.frames, start)
+        self._path.put(path)
+        self._goal.put(goal)
         self._count("goal")
 
     def _count(self, what: str) -> None:

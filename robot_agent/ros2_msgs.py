@@ -246,16 +246,25 @@ def _stamped(wp: wire.Waypoint, frames: Frames, start: wire.Odometry | None) -> 
     return out
 
 
+def route_to_cdr(wp: wire.Waypoint, frames: Frames,
+                 start: wire.Odometry | None = None) -> tuple[bytes, bytes]:
+    """``(path, goal)``: the whole route (door points, then the goal) as ``nav_msgs/msg/Path``
+    and its goal as ``geometry_msgs/msg/PoseStamped``, in ``frames.goal_frame``, stamped
+    ``wp.stamp_s``, each pose facing along the leg that reaches it (one set of poses for
+    both)."""
+    poses = _stamped(wp, frames, start)
+    path = encode(cls(PATH)(header=header(wp.stamp_s, frames.goal_frame), poses=poses))
+    return path, encode(poses[-1])
+
+
 def goal_to_cdr(wp: wire.Waypoint, frames: Frames, start: wire.Odometry | None = None) -> bytes:
-    """The waypoint's goal as ``geometry_msgs/msg/PoseStamped`` in ``frames.goal_frame``,
-    stamped ``wp.stamp_s``, facing along the last leg of the route."""
-    return encode(_stamped(wp, frames, start)[-1])
+    """The goal of :func:`route_to_cdr`."""
+    return route_to_cdr(wp, frames, start)[1]
 
 
 def path_to_cdr(wp: wire.Waypoint, frames: Frames, start: wire.Odometry | None = None) -> bytes:
-    """The whole route (door points, then the goal) as ``nav_msgs/msg/Path``."""
-    poses = _stamped(wp, frames, start)
-    return encode(cls(PATH)(header=header(wp.stamp_s, frames.goal_frame), poses=poses))
+    """The path of :func:`route_to_cdr`."""
+    return route_to_cdr(wp, frames, start)[0]
 
 
 # ---------------------------------------------------------------------------- for robots/tests
@@ -272,13 +281,3 @@ def odometry_msg(t_s: float, x: float, y: float, yaw: float, v: float = 0.0, ome
         header=header(t_s, frame_id), child_frame_id=child_frame_id,
         pose=cls("geometry_msgs/msg/PoseWithCovariance")(pose=_pose(x, y, yaw), covariance=cov),
         twist=cls("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=cov.copy()))
-
-
-def point_msg(t_s: float, x: float, y: float, frame_id: str = "map") -> Any:
-    return cls(POINT_STAMPED)(header=header(t_s, frame_id),
-                              point=cls("geometry_msgs/msg/Point")(x=x, y=y, z=0.0))
-
-
-def image_msg(t_s: float, jpeg: bytes, frame_id: str = "camera") -> Any:
-    return cls(COMPRESSED_IMAGE)(header=header(t_s, frame_id), format="jpeg",
-                                 data=np.frombuffer(jpeg, dtype=np.uint8))

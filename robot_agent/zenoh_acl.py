@@ -133,14 +133,19 @@ def access_control(site: str, identities: Iterable[Identity],
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
+
+    def add(user: str, theirs: list[dict[str, Any]]) -> None:
+        """``user``'s rules, subjects and the policy joining them."""
+        mine = _subjects(user)
+        rules.extend(theirs)
+        subjects.extend(mine)
+        policies.append({"id": f"{user}-policy", "rules": [r["id"] for r in theirs],
+                         "subjects": [x["id"] for x in mine]})
+
     for ident in idents:
         n, kind = ident.name, ident.kind
         if ident.role == "ros2-bridge":
-            mine = _ros2_rules(n, ident.ids, bridge=True)
-            rules += mine
-            subjects += _subjects(n)
-            policies.append({"id": f"{n}-policy", "rules": [r["id"] for r in mine],
-                             "subjects": [s["id"] for s in _subjects(n)]})
+            add(n, _ros2_rules(n, ident.ids, bridge=True))
             continue
         own = [f"{wire.PREFIX}/{site}/{kind}/{i}" for i in ident.ids]
         mine = [
@@ -158,23 +163,16 @@ def access_control(site: str, identities: Iterable[Identity],
                      _rule(f"{n}-receive-waypoints", ["put"], "egress", waypoints)]
         if ident.role == "ros2-adapter":
             mine += _ros2_rules(n, ident.ids, bridge=False)
-        rules += mine
-        subjects += _subjects(n)
-        policies.append({"id": f"{n}-policy", "rules": [r["id"] for r in mine],
-                         "subjects": [s["id"] for s in _subjects(n)]})
+        add(n, mine)
     s = server_user
-    server_rules = [
+    add(s, [
         _rule(f"{s}-publish-waypoints", ["put"], "ingress",
               [f"{wire.PREFIX}/{site}/robot/*/waypoint"]),
         _rule(f"{s}-subscribe", ["declare_subscriber", "declare_liveliness_subscriber",
                                  "liveliness_query"], "ingress", everything),
         _rule(f"{s}-receive", ["put", "liveliness_token", "declare_subscriber", "reply"],
               "egress", everything),
-    ]
-    rules += server_rules
-    subjects += _subjects(s)
-    policies.append({"id": f"{s}-policy", "rules": [r["id"] for r in server_rules],
-                     "subjects": [x["id"] for x in _subjects(s)]})
+    ])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 

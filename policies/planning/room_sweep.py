@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 
 from maps.geometry import point_segment_distance
-from maps.model import Map
+from maps.model import Map, Room
 
 Point = tuple[float, float]
 
@@ -49,7 +49,7 @@ def sweep_points(world: Map, room: str) -> tuple[Point, ...]:
         ends = [(a, s), (b, s)] if i % 2 == 0 else [(b, s), (a, s)]
         for u, v in ends:
             p = (u, v) if along_x else (v, u)
-            pts.append(_pull_inside(world, room, walls, p, (cx, cy)))
+            pts.append(_pull_inside(r, walls, p, (cx, cy)))
     return tuple(dict.fromkeys(pts))  # a one-lane point room repeats its centre
 
 
@@ -59,9 +59,8 @@ def room_goals(world: Map, room: str) -> tuple[Point, ...]:
     return (world.room(room).centroid_xy, *sweep_points(world, room))
 
 
-def _pull_inside(world: Map, room: str, walls: Sequence[tuple[Point, Point]], p: Point,
+def _pull_inside(r: Room, walls: Sequence[tuple[Point, Point]], p: Point,
                  centre: Point) -> Point:
-    r = world.room(room)
     for k in range(11):
         t = k / 10
         q = (p[0] + t * (centre[0] - p[0]), p[1] + t * (centre[1] - p[1]))
