@@ -1,18 +1,11 @@
 // The experimenter's maps: each drawn, which planner drives it and its background solve;
 // a map file uploaded here is checked by the server (problems listed by field), kept, solved.
 import { api, ApiError, esc, getToken, showError } from "./api.js";
+import { plannerText } from "./status.js";
 
 async function picture(name) {
   const resp = await api(`/maps/${encodeURIComponent(name)}/picture.png`, { raw: true });
   return URL.createObjectURL(await resp.blob());
-}
-
-function solveText(s) {
-  if (s.planner === "hierarchical") return { cls: "ok", text: "POMDP policy" };
-  const job = s.solve;
-  if (job && job.state === "solving") return { cls: "warn", text: `solving ${Math.round(100 * job.fraction)} %` };
-  if (job && job.state === "failed") return { cls: "bad", text: "solve failed" };
-  return { cls: "warn", text: "fallback planner" };
 }
 
 export class MapsCard {
@@ -38,13 +31,13 @@ export class MapsCard {
     const rows = await Promise.all(maps.map(async (m) => {
       const s = await api(`/maps/${encodeURIComponent(m.name)}/solve`);
       if (!this.urls.has(m.digest)) this.urls.set(m.digest, await picture(m.name));
-      const st = solveText(s);
+      const [text, cls, title] = plannerText(s); // GET /maps/{name}/solve: a session's shape
       const job = s.solve && s.solve.state === "solving" ? s.solve : null;
       const bar = job ? `<progress max="1" value="${job.fraction}" aria-label="solve of ${esc(m.name)}"></progress>` : "";
       return `<figure class="map-tile" data-map="${esc(m.name)}">
         <a href="${this.urls.get(m.digest)}" target="_blank" title="open the drawing"><img src="${this.urls.get(m.digest)}" alt="map ${esc(m.name)}"></a>
         <figcaption><strong>${esc(m.name)}</strong>
-          <span class="chip ${st.cls}" data-state="${esc(job ? "solving" : s.planner)}">${esc(st.text)}</span>${bar}</figcaption>
+          <span class="chip ${cls}" title="${esc(title)}" data-state="${esc(job ? "solving" : s.planner)}">${esc(text)}</span>${bar}</figcaption>
       </figure>`;
     }));
     this.root.querySelector("#map-list").innerHTML = rows.join("");
