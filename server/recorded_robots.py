@@ -13,19 +13,14 @@ from typing import Any
 from server.event_payloads import EventKind
 from server.store import EventStore
 
-KINDS = (EventKind.ODOMETRY, EventKind.ROBOT_LOST, EventKind.ROBOT_RETURNED)
-
 
 def recorded_robots(store: EventStore, session_id: str, robot_id: str) -> list[dict[str, Any]]:
     """``[{id, role, alive: False, recorded: True, pose, last_seen_s, lost_at_end}]``."""
-    pose: tuple[float, float, float] | None = None
-    seen: float | None = None
-    lost = False
-    for e in store.events(session_id, kinds=KINDS):
-        if e.kind is EventKind.ODOMETRY:
-            pose = (e.payload["x_m"], e.payload["y_m"], e.payload["heading_rad"])
-            seen = e.stamp_s
-        else:
-            lost = e.kind is EventKind.ROBOT_LOST
+    odom = store.last_event(session_id, [EventKind.ODOMETRY])
+    presence = store.last_event(session_id, [EventKind.ROBOT_LOST, EventKind.ROBOT_RETURNED])
+    pose = None if odom is None else (odom.payload["x_m"], odom.payload["y_m"],
+                                      odom.payload["heading_rad"])
+    seen = None if odom is None else odom.stamp_s
+    lost = presence is not None and presence.kind is EventKind.ROBOT_LOST
     return [{"id": robot_id, "role": "cop", "alive": False, "recorded": True, "pose": pose,
              "last_seen_s": seen, "lost_at_end": lost}]

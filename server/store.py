@@ -311,6 +311,17 @@ class EventStore:
             rows = conn.execute(sql, args).fetchall()
         return [event_from_row(r) for r in rows]
 
+    def last_event(self, session_id: str,
+                   kinds: Iterable[EventKind | str]) -> EventRecord | None:
+        """The session's newest event of ``kinds``, or None (read backwards: one row)."""
+        wanted = sorted({event_kind(k).value for k in kinds})
+        sql = (f"SELECT {EVENT_COLUMNS} FROM events WHERE session_id = ? AND kind IN "
+               f"({', '.join('?' * len(wanted)) or 'NULL'}) ORDER BY seq DESC LIMIT 1")
+        with self._tx(write=False) as conn:
+            self._session_row(conn, session_id)
+            row = conn.execute(sql, [session_id, *wanted]).fetchone()
+        return None if row is None else event_from_row(row)
+
     def snapshot(self, session_id: str) -> tuple[SessionRecord, list[EventRecord]]:
         """The session row and all its events, read in one transaction (for exports)."""
         with self._tx(write=False) as conn:

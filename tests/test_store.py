@@ -75,6 +75,13 @@ def test_append_and_read_back_in_order(store: EventStore) -> None:
     assert [e.kind for e in only] == [EventKind.STATEMENT, EventKind.ANSWER]
     assert [e.seq for e in store.events(s.id, limit=2)] == [events[0].seq, seqs[0]]
     assert store.last_seq(s.id) == seqs[-1]
+    # The newest of some kinds, read backwards; another session's rows are not its own.
+    other = store.create_session("mapA", "d" * 64, "both", stamp_s=30.0)
+    store.append(other.id, EventKind.ODOMETRY, "robot/cop1", odom(9), 31.0)
+    last = store.last_event(s.id, [EventKind.ODOMETRY])
+    assert last is not None and last.seq == seqs[5] and last.payload["x_m"] == 0.5 * 4
+    assert store.last_event(s.id, [EventKind.ANSWER, "odometry"]).seq == seqs[-1]  # type: ignore[union-attr]
+    assert store.last_event(s.id, [EventKind.CAPTURE]) is None
 
 
 def test_numpy_values_are_stored_as_plain_json(store: EventStore) -> None:
