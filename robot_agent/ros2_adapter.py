@@ -24,41 +24,16 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Self
 
 import zenoh
 
 from robot_agent import ros2_msgs as rm
 from robot_agent import wire
+from robot_agent.ros2_topics import Topics, bridge_key
 from robot_agent.zenoh_entities import Entities
 
 log = logging.getLogger(__name__)
-_BAD_KEY_CHARS = frozenset("*$#?")
-
-
-@dataclass(frozen=True, slots=True)
-class Topics:
-    """ROS topic names, relative to the namespace unless they start with ``/``."""
-
-    odom: str = "odom"
-    goal: str = "goal_pose"
-    path: str = "cnr/path"
-    image: str = "camera/image_raw/compressed"
-    detection: str = "cnr/detection"
-
-
-def bridge_key(namespace: str, topic: str) -> str:
-    """The Zenoh key ``zenoh-bridge-ros2dds`` uses for ``topic`` under ``namespace``."""
-    name = topic if topic.startswith("/") else f"{namespace.rstrip('/')}/{topic}"
-    key = name.strip("/")
-    chunks = key.split("/")
-    if not key or "" in chunks or set(key) & _BAD_KEY_CHARS:
-        raise ValueError(f"topic {topic!r} in namespace {namespace!r} gives key {key!r}: "
-                         f"expected names like /cop1/odom (no empty part, none of * $ # ?)")
-    return key
-
-
 class Ros2Adapter:
     """One ROS 2 robot <-> cnr robot ``robot_id`` at ``site``; a context manager."""
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -30,15 +31,14 @@ from robot_agent.cli import (
     _settings,
     log_to_stderr,
 )
+from robot_agent.ros2_topics import Topics
 
 if TYPE_CHECKING:
     from robot_agent.ros2_adapter import Ros2Adapter
     from robot_agent.ros2_config import AdaptersConfig
 
-#: ``robot_agent.ros2_adapter.Topics``' defaults, written out so that ``cnr --help`` imports
-#: no zenoh; tests/test_ros2_cli.py checks that the two agree.
-TOPIC_DEFAULTS = {"odom": "odom", "goal": "goal_pose", "path": "cnr/path",
-                  "image": "camera/image_raw/compressed", "detection": "cnr/detection"}
+#: The topics' default names (``robot_agent/ros2_topics.py``, which imports no zenoh).
+TOPIC_DEFAULTS = asdict(Topics())
 
 
 def _topic_opt(name: str, what: str) -> object:

@@ -30,7 +30,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from robot_agent import ros2_msgs as rm
 from robot_agent import wire
-from robot_agent.ros2_adapter import Topics, bridge_key
+from robot_agent.ros2_topics import Topics, bridge_key
 
 Id = Annotated[str, AfterValidator(wire.validate_id)]
 _TOPICS = Topics()

@@ -24,13 +24,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 from robot_agent import wire
+from robot_agent.ros2_topics import Topics
 
 Role = Literal["cop", "robber", "camera", "ros2-adapter", "ros2-bridge"]
 ROLES: tuple[Role, ...] = ("cop", "robber", "camera", "ros2-adapter", "ros2-bridge")
 #: The ROS 2 topics on ``zenoh-bridge-ros2dds`` keys (``<namespace>/<topic>``, the adapter's
-#: default names, ``robot_agent/ros2_adapter.py``): what the robot sends, what it is sent.
-ROS2_FROM_ROBOT = ("odom", "cnr/detection", "camera/image_raw/compressed")
-ROS2_TO_ROBOT = ("goal_pose", "cnr/path")
+#: default names): what the robot sends, what it is sent.
+_T = Topics()
+ROS2_FROM_ROBOT = (_T.odom, _T.detection, _T.image)
+ROS2_TO_ROBOT = (_T.goal, _T.path)
 #: The server's identity when it is a client of a router (docker-compose).
 SERVER_USER = "server"
 #: usrpwd dictionary lines are ``user:password``: neither may hold ``:`` or a line break.

@@ -21,7 +21,8 @@ from maps.model import Map
 from robot_agent import ros2_msgs as rm
 from robot_agent import wire
 from robot_agent.nodes import RobberNode
-from robot_agent.ros2_adapter import Ros2Adapter, Topics, bridge_key
+from robot_agent.ros2_adapter import Ros2Adapter
+from robot_agent.ros2_topics import Topics, bridge_key
 from robot_agent.zenoh_config import ZenohSettings
 from server.app import create_app
 

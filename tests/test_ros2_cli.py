@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -17,9 +18,8 @@ from typer.testing import CliRunner
 
 from cnr.cli import app
 from robot_agent import wire
-from robot_agent.ros2_adapter import Topics
-from robot_agent.ros2_cli import TOPIC_DEFAULTS
 from robot_agent.ros2_config import load_config
+from robot_agent.ros2_topics import Topics
 from robot_agent.zenoh_config import ZenohSettings
 
 TWO = """
@@ -34,10 +34,12 @@ robots:
 """
 
 
-def test_spelled_out_topic_defaults_match_the_adapter() -> None:
-    t = Topics()
-    assert TOPIC_DEFAULTS == {k: getattr(t, k) for k in TOPIC_DEFAULTS}
-    assert set(TOPIC_DEFAULTS) == set(Topics.__dataclass_fields__)
+def test_help_names_each_topics_default() -> None:
+    out = subprocess.run([sys.executable, "-m", "cnr", "ros2", "--help"], capture_output=True,
+                         text=True, check=True, timeout=60, env={**os.environ, "COLUMNS": "200"})
+    help_text = " ".join(out.stdout.split())
+    for name, default in asdict(Topics()).items():
+        assert f"--{name}-topic" in help_text and f"(default {default})" in help_text, name
 
 
 def test_config_file_reads_several_robots(tmp_path: Path) -> None:

@@ -11,7 +11,7 @@ import yaml
 from typer.testing import CliRunner
 
 from cnr.cli import app
-from robot_agent.ros2_adapter import bridge_key
+from robot_agent.ros2_topics import bridge_key
 
 COMPOSE = Path(__file__).resolve().parents[1] / "docker-compose.yml"
 
