@@ -2,10 +2,12 @@
 const TOKEN_KEY = "cnr.token";
 
 export class ApiError extends Error {
-  constructor(status, message) {
+  /** body: the error response's parsed JSON, if any (a 422's list of problems). */
+  constructor(status, message, body = null) {
     super(message);
     this.name = "ApiError";
     this.status = status;
+    this.body = body;
   }
 }
 
@@ -105,7 +107,7 @@ export async function api(path, { method = "GET", body, raw = false, idempotent 
     } catch {
       parsed = null;
     }
-    throw new ApiError(resp.status, detailText(parsed, resp.status));
+    throw new ApiError(resp.status, detailText(parsed, resp.status), parsed);
   }
   if (raw) return resp;
   if (resp.status === 204) return null;

@@ -3,7 +3,7 @@ import { api, ApiError, esc, fmtDuration, requireToken, sessionPath, showError }
 import { MapsCard } from "./maps.js";
 import { MapView } from "./mapview.js";
 import { lineChart, PALETTE } from "./plots.js";
-import { plannerText, robotRecordedText } from "./status.js";
+import { plannerText, robotChip } from "./status.js";
 
 const $ = (sel) => document.querySelector(sel);
 const FINISHED = new Set(["stopped", "captured"]);
@@ -118,9 +118,7 @@ class ExperimenterPage {
     sessions.sort((a, b) => b.created_s - a.created_s);
     $("#sessions").innerHTML = sessions.map((s) => {
       const done = FINISHED.has(s.status);
-      const robots = (s.robots || []).map((r) => (r.recorded
-        ? `<span class="chip" title="${esc(robotRecordedText(r))}">${esc(r.id)} (recorded)</span>`
-        : `<span class="chip ${r.alive ? "ok" : "bad"}">${esc(r.id)}${r.alive ? "" : " lost"}</span>`)).join(" ");
+      const robots = (s.robots || []).map((r) => robotChip(r, { withRole: false })).join(" ");
       const acts = [
         s.status === "created" || s.status === "failed" ? `<button type="button" data-act="start">Start</button>` : "",
         !done && s.status !== "created" ? `<button type="button" data-act="stop">Stop</button>` : "",

@@ -1,6 +1,6 @@
 // The experimenter's maps: each drawn, which planner drives it and its background solve;
 // a map file uploaded here is checked by the server (problems listed by field), kept, solved.
-import { api, ApiError, esc, getToken, showError } from "./api.js";
+import { api, ApiError, esc, showError } from "./api.js";
 import { plannerText } from "./status.js";
 
 async function picture(name) {
@@ -49,20 +49,18 @@ export class MapsCard {
     out.innerHTML = "";
     if (!file) return;
     const text = await file.text();
-    // Our own fetch: a refused map's 422 carries a list of problems to show by field.
-    const resp = await fetch("/api/maps", {
-      method: "POST",
-      headers: { "Content-Type": "application/json", Authorization: `Bearer ${getToken()}` },
-      body: JSON.stringify({ filename: file.name, text, solve: form.querySelector("[name=solve]").checked }),
-    });
-    const body = await resp.json().catch(() => null);
-    if (resp.status === 422 && body && Array.isArray(body.detail) && body.detail[0]?.field) {
-      out.innerHTML = body.detail.map((p) => `<li><code>${esc(p.field)}</code>: ${esc(p.reason)}</li>`).join("");
-      this.root.querySelector("#map-msg").textContent = `${file.name} was not accepted:`;
-      return;
-    }
-    if (!resp.ok) {
-      showError(new ApiError(resp.status, (body && body.detail) || resp.statusText));
+    let body;
+    try {
+      body = await api("/maps", { method: "POST",
+        body: { filename: file.name, text, solve: form.querySelector("[name=solve]").checked } });
+    } catch (err) {
+      const problems = err instanceof ApiError && err.status === 422 ? err.body?.detail : null;
+      if (Array.isArray(problems) && problems[0]?.field) { // a refused map: its problems by field
+        out.innerHTML = problems.map((p) => `<li><code>${esc(p.field)}</code>: ${esc(p.reason)}</li>`).join("");
+        this.root.querySelector("#map-msg").textContent = `${file.name} was not accepted:`;
+      } else {
+        showError(err);
+      }
       return;
     }
     this.root.querySelector("#map-msg").textContent =

@@ -194,19 +194,17 @@ export class MapView {
     return ctx.measureText(text).width;
   }
 
-  /** Rooms' names first, then objects'; none over another or over an object's shape. */
+  /** Rooms' names first (drawRooms queues them before drawObjects), then objects'; none
+   * over another or over an object's shape. */
   drawLabels(ctx, px) {
     const canvasBox = [0, 0, this.canvas.width, this.canvas.height];
-    const rooms = this.pendingLabels.filter((l) => l.kind === "room");
-    const objects = this.pendingLabels.filter((l) => l.kind !== "room");
-    const placed = placeLabels([...rooms, ...objects], this.objectBoxes, canvasBox);
-    const dpr = px;
+    const placed = placeLabels(this.pendingLabels, this.objectBoxes, canvasBox);
     for (const l of placed) {
       ctx.font = `${l.size}px system-ui, sans-serif`;
       this.label(ctx, l.text, l.x, l.y, l.color, px);
     }
     // In CSS pixels, for the browser tests.
-    const css = (b) => b.map((v) => v / dpr);
+    const css = (b) => b.map((v) => v / px);
     this.labelBoxes = placed.map((l) => ({ text: l.text, kind: l.kind, box: css(l.box) }));
     this.objectBoxesCss = this.objectBoxes.map(css);
   }

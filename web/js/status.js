@@ -29,6 +29,15 @@ export function plannerText(s) {
     `the greedy fallback planner until the background solve ends: ${solve.tasks_done}/${solve.tasks} tasks done`];
 }
 
+/** A robot's chip: live (green), lost (red) or as recorded (a finished session's). */
+export function robotChip(r, { withRole = true } = {}) {
+  const attrs = `data-robot="${esc(r.id)}" data-alive="${r.alive}"`;
+  const name = withRole ? `${esc(r.role)} ${esc(r.id)}` : esc(r.id);
+  if (r.recorded) return `<span class="chip" ${attrs} data-recorded="true" ` +
+    `title="${esc(robotRecordedText(r))}">${name} (recorded)</span>`;
+  return `<span class="chip ${r.alive ? "ok" : "bad"}" ${attrs}>${name}${r.alive ? "" : " lost"}</span>`;
+}
+
 export class StatusBar {
   constructor(root) {
     this.root = root;
@@ -71,16 +80,7 @@ export class StatusBar {
   }
 
   setRobots(robots) {
-    this.el.robots.innerHTML = robots
-      .map((r) => {
-        const attrs = `data-robot="${esc(r.id)}" data-alive="${r.alive}"`;
-        if (r.recorded) return `<span class="chip" ${attrs} data-recorded="true" ` +
-          `title="${esc(robotRecordedText(r))}">${esc(r.role)} ${esc(r.id)} (recorded)</span>`;
-        const cls = r.alive ? "ok" : "bad";
-        const word = r.alive ? "" : " lost";
-        return `<span class="chip ${cls}" ${attrs}>${esc(r.role)} ${esc(r.id)}${word}</span>`;
-      })
-      .join(" ");
+    this.el.robots.innerHTML = robots.map((r) => robotChip(r)).join(" ");
   }
 
   setConnection(state, extra = "") {
